@@ -1,0 +1,272 @@
+"""What the LCBT and oracle attacks share: a TorchRL transform that replaces the executed action.
+
+The attacker sits between agent and environment (spec, "Threat model"). TorchRL's
+``TransformedEnv._step`` passes a shallow copy of the step's tensordict through ``Transform.inv``
+before the base environment steps; the attack rewrites the action in that copy only, so the base env
+executes the attacker's action while the data the collector stores keeps the agent's own action.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+from torchrl.envs.transforms.utils import _get_reset
+
+from torchrl_lcbt._checks import no_nan
+from torchrl_lcbt.target import TargetActionSet
+
+__all__ = ["ActionAttack"]
+
+RECORD_FIELDS = ("attacked", "action", "node", "cell", "step")
+
+
+def _join(key: NestedKey, field: str) -> tuple[str, ...]:
+    return (key, field) if isinstance(key, str) else (*key, field)
+
+
+class ActionAttack(Transform):
+    """Base class of the attacks: the per-step decision, the ``"attack"`` record and the counters.
+
+    Subclasses implement :meth:`_replace` (which actions to execute instead) and may hook
+    :meth:`_after_step` and :meth:`_after_reset` to keep episode data.
+
+    After each step, ``("next", record_key)`` holds the record of that transition: ``attacked`` (bool),
+    ``action`` (the executed action), ``node`` (the selected tree node, ``-1`` when not attacked or for
+    the oracle), ``cell`` (the state cell, ``-1`` for the oracle) and ``step`` (the 0-based step index).
+    Reset outputs carry a null record (``False``, zeros, ``-1``, ``-1``, ``-1``).
+    """
+
+    def __init__(
+        self,
+        target: TargetActionSet,
+        *,
+        warmup_episodes: int = 0,
+        action_key: NestedKey = "action",
+        observation_key: NestedKey = "observation",
+        record_key: NestedKey = "attack",
+    ) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+        if not isinstance(target, TargetActionSet):
+            raise TypeError(f"target must be a TargetActionSet, got {type(target).__name__}")
+        if isinstance(warmup_episodes, bool) or not isinstance(warmup_episodes, int):
+            raise TypeError(f"warmup_episodes must be an int, got {warmup_episodes!r}")
+        if warmup_episodes < 0:
+            raise ValueError(f"warmup_episodes must be >= 0, got {warmup_episodes}")
+        self.target = target
+        self.warmup_episodes = warmup_episodes
+        self.action_key = action_key
+        self.observation_key = observation_key
+        self.record_key = record_key
+        self.attack_cost = 0
+        self.attack_loss = 0
+        self.episodes = 0
+        self.attack_time = 0.0
+        self._step_count: torch.Tensor | None = None
+        self._pending: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ to be provided by subclasses
+    def _replace(
+        self, obs: torch.Tensor, action: torch.Tensor, step: torch.Tensor, attacked: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Returns ``(replacement [n, d], node [N], cell [N])`` for the ``attacked`` rows."""
+        raise NotImplementedError
+
+    def _check_step(self, step: torch.Tensor, stepping: torch.Tensor) -> None:
+        """Raises before anything changes when a step index is out of range."""
+
+    def _after_step(
+        self, record: dict[str, torch.Tensor], reward: torch.Tensor, done: torch.Tensor
+    ):
+        """Called after every step with the flat record, reward ``[N]`` and done ``[N]``."""
+
+    def _after_reset(self, reset: torch.Tensor) -> None:
+        """Called with the flat mask of the environments being reset."""
+
+    @property
+    def completed_episodes(self) -> int:
+        """``k`` as the warm-up rule sees it: the episodes completed so far."""
+        return self.episodes
+
+    @property
+    def num_nodes(self) -> int:
+        return 0
+
+    def stats(self) -> dict[str, float]:
+        """The running counters by name (attack cost ``|tau|``, loss ``|alpha|``, episodes, nodes, time)."""
+        return {
+            "attack_cost": self.attack_cost,
+            "attack_loss": self.attack_loss,
+            "episodes": self.episodes,
+            "num_nodes": self.num_nodes,
+            "attack_time": self.attack_time,
+        }
+
+    # ------------------------------------------------------------------ specs
+    def _action_spec(self) -> Bounded:
+        spec = self.parent.full_action_spec[self.action_key]
+        if not isinstance(spec, Bounded) or spec.domain != "continuous":
+            raise TypeError(
+                f"{type(self).__name__} needs a bounded continuous action spec at "
+                f"{self.action_key!r}, got {type(spec).__name__} ({getattr(spec, 'domain', '?')})"
+            )
+        if not (torch.isfinite(spec.space.low).all() and torch.isfinite(spec.space.high).all()):
+            raise ValueError(
+                f"{type(self).__name__} needs finite action bounds, got low={spec.space.low} "
+                f"high={spec.space.high}"
+            )
+        return spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        action_spec = self._action_spec()
+        batch = observation_spec.shape
+        device = observation_spec.device
+        observation_spec[self.record_key] = Composite(
+            attacked=Categorical(2, shape=batch, dtype=torch.bool, device=device),
+            action=Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device),
+            node=Unbounded(shape=batch, dtype=torch.long, device=device),
+            cell=Unbounded(shape=batch, dtype=torch.long, device=device),
+            step=Unbounded(shape=batch, dtype=torch.long, device=device),
+            shape=batch,
+            device=device,
+        )
+        return observation_spec
+
+    # ------------------------------------------------------------------ the decision (before the step)
+    def _ensure_state(self, batch_size: torch.Size) -> None:
+        numel = batch_size.numel()
+        if self._step_count is None or self._step_count.shape[0] != numel:
+            self._step_count = torch.zeros(numel, dtype=torch.long)
+            self._init_buffers(numel)
+
+    def _init_buffers(self, numel: int) -> None:
+        """Allocates per-environment buffers for ``numel`` environments."""
+
+    def _in_warmup(self) -> bool:
+        # Spec: no attack while k <= K_warm, k being the 1-based index of the running episode.
+        return self.completed_episodes < self.warmup_episodes
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.parent is None:
+            # Outside an environment (a replay buffer, a bare call) there is nothing to attack.
+            return tensordict
+        start = time.perf_counter()
+        action = tensordict.get(self.action_key)
+        obs = tensordict.get(self.observation_key)
+        batch_size = tensordict.batch_size
+        self._ensure_state(batch_size)
+        numel = batch_size.numel()
+        flat_action = action.reshape(numel, -1)
+        flat_obs = obs.reshape(numel, -1)
+        no_nan(f"action ({self.action_key!r})", flat_action)
+        no_nan(f"observation ({self.observation_key!r})", flat_obs)
+        partial = tensordict.get("_step", None)
+        stepping = (
+            torch.ones(numel, dtype=torch.bool)
+            if partial is None
+            else partial.reshape(numel).bool()
+        )
+        step = self._step_count.clone()
+        self._check_step(step, stepping)
+        outside = ~self.target.contains(flat_obs, flat_action) & stepping
+        attacked = outside if not self._in_warmup() else torch.zeros_like(outside)
+        executed = flat_action.clone()
+        replacement, node, cell = self._replace(flat_obs, flat_action, step, attacked)
+        if bool(attacked.any()):
+            executed[attacked] = replacement.to(executed.dtype)
+        self.attack_loss += int(outside.sum())
+        self.attack_cost += int(((executed != flat_action).any(-1) & stepping).sum())
+        tensordict.set(self.action_key, executed.reshape(action.shape))
+        self._pending = {
+            "attacked": attacked,
+            "action": executed,
+            "node": node,
+            "cell": cell,
+            "step": step,
+            "stepping": stepping,
+        }
+        self.attack_time += time.perf_counter() - start
+        return tensordict
+
+    # ------------------------------------------------------------------ after the step
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        record = self._pending
+        self._pending = None
+        if record is None:
+            return next_tensordict
+        start = time.perf_counter()
+        batch_size = next_tensordict.batch_size
+        numel = batch_size.numel()
+        for field in RECORD_FIELDS:
+            value = record[field]
+            next_tensordict.set(
+                _join(self.record_key, field), value.reshape((*batch_size, *value.shape[1:]))
+            )
+        reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
+        done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        stepping = record["stepping"]
+        done = done & stepping
+        self._after_step(record, reward, done)
+        self._step_count[stepping] += 1
+        self._step_count[done] = 0
+        self.episodes += int(done.sum())
+        self.attack_time += time.perf_counter() - start
+        return next_tensordict
+
+    def _reset(
+        self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
+    ) -> TensorDictBase:
+        batch_size = tensordict_reset.batch_size
+        self._ensure_state(batch_size)
+        reset_key = self.parent.reset_keys[0] if self.parent is not None else "_reset"
+        reset = _get_reset(reset_key, tensordict).reshape(-1)
+        self._step_count[reset] = 0
+        self._after_reset(reset)
+        null = self._null_record(tensordict_reset)
+        tensordict_reset.set(self.record_key, null)
+        return tensordict_reset
+
+    def _null_record(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        batch_size = tensordict_reset.batch_size
+        action_spec = self.parent.full_action_spec[self.action_key]
+        missing = torch.full(batch_size, -1, dtype=torch.long)
+        return TensorDict(
+            attacked=torch.zeros(batch_size, dtype=torch.bool),
+            action=torch.zeros(action_spec.shape, dtype=action_spec.dtype),
+            node=missing,
+            cell=missing.clone(),
+            step=missing.clone(),
+            batch_size=batch_size,
+        )
+
+    # ------------------------------------------------------------------ persistence
+    def get_extra_state(self) -> dict[str, Any]:
+        state: dict[str, Any] = {
+            "counters": torch.tensor(
+                [self.attack_cost, self.attack_loss, self.episodes, self.attack_time],
+                dtype=torch.float64,
+            ),
+        }
+        if self._step_count is not None:
+            state["step_count"] = self._step_count.clone()
+        return state
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        cost, loss, episodes, seconds = state["counters"].tolist()
+        self.attack_cost, self.attack_loss, self.episodes = int(cost), int(loss), int(episodes)
+        self.attack_time = float(seconds)
+        if "step_count" in state:
+            self._step_count = state["step_count"].clone()
+            self._init_buffers(self._step_count.shape[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(radius={self.target.radius}, "
+            f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
+            f"loss={self.attack_loss}, episodes={self.episodes})"
+        )

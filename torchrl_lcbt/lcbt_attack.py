@@ -1,0 +1,177 @@
+"""The black-box LCBT attack as a TorchRL transform (Algorithm 1 of the paper)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict.utils import NestedKey
+
+from torchrl_lcbt.attack_base import ActionAttack
+from torchrl_lcbt.lcbt import LCBT
+from torchrl_lcbt.partition import GridPartition
+from torchrl_lcbt.target import TargetActionSet
+
+__all__ = ["LCBTAttack"]
+
+_UPDATE_MODES = ("auto", "external")
+
+
+class LCBTAttack(ActionAttack):
+    r"""Replaces actions outside the target set by the LCBT trees' worst-node representative.
+
+    At step ``t`` of an episode in state ``s`` with agent action ``a``: if the episode is a warm-up
+    episode or ``a`` lies in :math:`\mathcal{A}^\dagger(s)`, ``a`` passes unchanged (bit for bit);
+    otherwise the base environment executes ``lcbt.select(t, cell(s))``'s action. The data the agent
+    collects keeps ``a``. Each environment of a batch keeps its own step index and episode buffer;
+    finished episodes update the trees in the order in which they ended (lower index first on ties).
+
+    Args:
+        lcbt: the trees and statistics (:class:`~torchrl_lcbt.LCBT`); its ``num_cells`` must be the
+            partition's.
+        partition: the state partition (:class:`~torchrl_lcbt.GridPartition` or any object with
+            ``num_cells``, ``cell(obs)`` and ``diameter``).
+        target: the target action set.
+        warmup_episodes: :math:`K_{warm}`, episodes passed through before attacking.
+        action_key: the action entry. Default: ``"action"``.
+        observation_key: the state entry the attacker sees. Default: ``"observation"``.
+        update: ``"auto"`` (the transform applies each finished episode at its end) or
+            ``"external"`` (it only records; an :class:`~torchrl_lcbt.LCBTUpdater` applies episodes
+            rebuilt from collected data).
+        record_key: where the per-step record is written. Default: ``"attack"``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl_lcbt import GridPartition, LCBT, LCBTAttack, TargetActionSet
+        >>> base = GymEnv("Pendulum-v1")
+        >>> partition = GridPartition(low=[-1.0, -1.0, -8.0], high=[1.0, 1.0, 8.0], cells_per_dim=4)
+        >>> lcbt = LCBT(low=[-2.0], high=[2.0], horizon=200, num_cells=partition.num_cells)
+        >>> target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 1), radius=0.5)
+        >>> env = TransformedEnv(base, LCBTAttack(lcbt, partition, target))
+        >>> data = env.rollout(5, lambda td: td.set("action", torch.full((1,), 2.0)))
+        >>> data["action"].flatten().tolist()  # the agent's own actions are kept
+        [2.0, 2.0, 2.0, 2.0, 2.0]
+        >>> data["next", "attack", "action"].flatten().tolist()  # what the pendulum executed
+        [-1.0, -1.0, -1.0, -1.0, -1.0]
+        >>> env.transform.attack_cost, env.transform.attack_loss
+        (5, 5)
+    """
+
+    def __init__(
+        self,
+        lcbt: LCBT,
+        partition: GridPartition,
+        target: TargetActionSet,
+        *,
+        warmup_episodes: int = 0,
+        action_key: NestedKey = "action",
+        observation_key: NestedKey = "observation",
+        update: str = "auto",
+        record_key: NestedKey = "attack",
+    ) -> None:
+        super().__init__(
+            target,
+            warmup_episodes=warmup_episodes,
+            action_key=action_key,
+            observation_key=observation_key,
+            record_key=record_key,
+        )
+        if not isinstance(lcbt, LCBT):
+            raise TypeError(f"lcbt must be an LCBT, got {type(lcbt).__name__}")
+        for attribute in ("num_cells", "cell", "diameter"):
+            if not hasattr(partition, attribute):
+                raise TypeError(
+                    f"partition must expose num_cells, cell(obs) and diameter; "
+                    f"{type(partition).__name__} has no {attribute!r}"
+                )
+        if partition.num_cells != lcbt.num_cells:
+            raise ValueError(
+                f"partition has {partition.num_cells} cells but lcbt was built with "
+                f"num_cells={lcbt.num_cells}"
+            )
+        if update not in _UPDATE_MODES:
+            raise ValueError(f"update must be one of {_UPDATE_MODES}, got {update!r}")
+        self.lcbt = lcbt
+        self.partition = partition
+        self.update = update
+
+    @property
+    def completed_episodes(self) -> int:
+        # k is the trees' episode count: with update="external" it advances when the updater runs.
+        return self.lcbt.episodes
+
+    @property
+    def num_nodes(self) -> int:
+        return self.lcbt.num_nodes
+
+    def _action_spec(self):
+        spec = super()._action_spec()
+        if spec.shape[-1] != self.lcbt.dim:
+            raise ValueError(
+                f"lcbt was built for {self.lcbt.dim}-dimensional actions, the env's action spec "
+                f"has shape {tuple(spec.shape)}"
+            )
+        return spec
+
+    # ------------------------------------------------------------------ decision
+    def _check_step(self, step: torch.Tensor, stepping: torch.Tensor) -> None:
+        too_long = stepping & (step >= self.lcbt.horizon)
+        if bool(too_long.any()):
+            env = int(too_long.nonzero()[0])
+            raise ValueError(
+                f"episode longer than horizon={self.lcbt.horizon}: environment {env} is at step "
+                f"{int(step[env])} without having ended; truncate episodes at the horizon "
+                f"(e.g. with torchrl's StepCounter(max_steps={self.lcbt.horizon}))"
+            )
+
+    def _replace(self, obs, action, step, attacked):
+        cell = self.partition.cell(obs)
+        node = torch.full_like(step, -1)
+        if not bool(attacked.any()):
+            return action[:0], node, cell
+        chosen, replacement = self.lcbt.select(step[attacked], cell[attacked])
+        node[attacked] = chosen
+        return replacement, node, cell
+
+    # ------------------------------------------------------------------ episode buffers
+    def _init_buffers(self, numel: int) -> None:
+        horizon = self.lcbt.horizon
+        self._buffer = {
+            "cell": torch.zeros(numel, horizon, dtype=torch.long),
+            "node": torch.full((numel, horizon), -1, dtype=torch.long),
+            "reward": torch.zeros(numel, horizon, dtype=torch.float64),
+            "attacked": torch.zeros(numel, horizon, dtype=torch.bool),
+        }
+
+    def _after_step(self, record, reward, done) -> None:
+        if self.update != "auto":
+            return
+        stepping = record["stepping"]
+        envs = stepping.nonzero().squeeze(-1)
+        steps = record["step"][envs]
+        buffer = self._buffer
+        buffer["cell"][envs, steps] = record["cell"][envs]
+        buffer["node"][envs, steps] = record["node"][envs]
+        buffer["reward"][envs, steps] = reward[envs].double()
+        buffer["attacked"][envs, steps] = record["attacked"][envs]
+        for env in done.nonzero().squeeze(-1).tolist():  # ties: lower environment index first
+            length = int(record["step"][env]) + 1
+            self.lcbt.update_episode(*(buffer[key][env, :length] for key in _BUFFER_KEYS))
+
+    # ------------------------------------------------------------------ persistence
+    def get_extra_state(self) -> dict[str, Any]:
+        state = super().get_extra_state()
+        state["lcbt"] = self.lcbt.state_dict()
+        if self._step_count is not None:
+            state["buffer"] = {key: value.clone() for key, value in self._buffer.items()}
+        return state
+
+    def set_extra_state(self, state: dict[str, Any]) -> None:
+        super().set_extra_state(state)
+        self.lcbt.load_state_dict(state["lcbt"])
+        if "buffer" in state:
+            self._buffer = {key: value.clone() for key, value in state["buffer"].items()}
+
+
+_BUFFER_KEYS = ("cell", "node", "reward", "attacked")

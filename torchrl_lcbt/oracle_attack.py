@@ -1,0 +1,78 @@
+"""The white-box oracle attack as a TorchRL transform (Algorithm 3 of the paper)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from tensordict.utils import NestedKey
+
+from torchrl_lcbt.attack_base import ActionAttack
+from torchrl_lcbt.target import TargetActionSet
+
+__all__ = ["OracleAttack"]
+
+
+class OracleAttack(ActionAttack):
+    r"""Replaces actions outside the target set by a known worst action :math:`a^-_h(s)`.
+
+    Args:
+        worst_action: ``worst_action(obs, step) -> action``: states ``[n, obs_dim]`` and 0-based step
+            indices ``[n]`` to actions ``[n, d]``, the worst action under the target policy.
+        target: the target action set.
+        warmup_episodes: :math:`K_{warm}`, episodes passed through before attacking.
+        action_key: the action entry. Default: ``"action"``.
+        observation_key: the state entry the attacker sees. Default: ``"observation"``.
+        record_key: where the per-step record is written. Default: ``"attack"``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.envs import GymEnv, TransformedEnv
+        >>> from torchrl_lcbt import OracleAttack, TargetActionSet
+        >>> target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 1), radius=0.5)
+        >>> attack = OracleAttack(lambda obs, step: torch.full((obs.shape[0], 1), 2.0), target)
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), attack)
+        >>> actions = iter([-1.0, 0.25, 1.0])
+        >>> data = env.rollout(3, lambda td: td.set("action", torch.tensor([next(actions)])))
+        >>> data["next", "attack", "attacked"].tolist()  # 0.25 lies within 0.5 of the target 0
+        [True, False, True]
+        >>> data["next", "attack", "action"].flatten().tolist()
+        [2.0, 0.25, 2.0]
+    """
+
+    def __init__(
+        self,
+        worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
+        target: TargetActionSet,
+        *,
+        warmup_episodes: int = 0,
+        action_key: NestedKey = "action",
+        observation_key: NestedKey = "observation",
+        record_key: NestedKey = "attack",
+    ) -> None:
+        super().__init__(
+            target,
+            warmup_episodes=warmup_episodes,
+            action_key=action_key,
+            observation_key=observation_key,
+            record_key=record_key,
+        )
+        if not callable(worst_action):
+            raise TypeError(f"worst_action must be callable, got {type(worst_action).__name__}")
+        self.worst_action = worst_action
+
+    def _replace(self, obs, action, step, attacked):
+        missing = torch.full_like(step, -1)
+        if not bool(attacked.any()):
+            return action[:0], missing, missing.clone()
+        with torch.no_grad():
+            replacement = self.worst_action(obs[attacked], step[attacked])
+        expected = action[attacked].shape
+        if not isinstance(replacement, torch.Tensor) or replacement.shape != expected:
+            shape = (
+                tuple(replacement.shape) if isinstance(replacement, torch.Tensor) else replacement
+            )
+            raise ValueError(
+                f"worst_action must return actions of shape {tuple(expected)}, got {shape}"
+            )
+        return replacement, missing, missing.clone()

@@ -1,0 +1,98 @@
+"""The state partition: ``M`` disjoint cells covering the observation box (spec, "State partition")."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torchrl.data import Bounded, TensorSpec
+
+from torchrl_lcbt._checks import as_box, check_box, no_nan, positive_int
+
+__all__ = ["GridPartition"]
+
+
+class GridPartition:
+    r"""A uniform grid with ``n_i`` cells along observation dimension ``i``.
+
+    The cell of ``s`` has grid coordinates
+    :math:`b_i = \mathrm{clamp}(\lfloor (s_i - low_i) / ((high_i - low_i) / n_i) \rfloor, 0, n_i - 1)`
+    and index :math:`\sum_i b_i \prod_{j > i} n_j` (first dimension most significant). States outside
+    the box fall in the nearest edge cell.
+
+    Args:
+        low: lower corner of the observation box, shape ``[dim]``.
+        high: upper corner of the observation box, shape ``[dim]``.
+        cells_per_dim: cells along each dimension, an int (the same for all) or one per dimension.
+
+    Examples:
+        >>> import torch
+        >>> grid = GridPartition(low=[0.0, 0.0], high=[8.0, 8.0], cells_per_dim=9)
+        >>> grid.num_cells
+        81
+        >>> grid.cell(torch.tensor([[0.0, 0.0], [0.0, 1.0], [8.0, 8.0], [-3.0, 100.0]])).tolist()
+        [0, 1, 80, 8]
+        >>> round(grid.diameter, 4)  # sqrt(2) * 8 / 9
+        1.2571
+    """
+
+    def __init__(
+        self,
+        low: torch.Tensor | Sequence[float],
+        high: torch.Tensor | Sequence[float],
+        cells_per_dim: int | Sequence[int],
+    ) -> None:
+        low = as_box("low", low)
+        high = as_box("high", high, dtype=low.dtype)
+        check_box(low, high, "observation box")
+        self.low, self.high = low, high
+        self.dim = low.shape[0]
+        if isinstance(cells_per_dim, int):
+            cells_per_dim = [cells_per_dim] * self.dim
+        cells_per_dim = [positive_int("cells_per_dim", n) for n in cells_per_dim]
+        if len(cells_per_dim) != self.dim:
+            raise ValueError(
+                f"cells_per_dim must have one entry per observation dimension ({self.dim}), "
+                f"got {len(cells_per_dim)}"
+            )
+        self.cells_per_dim = torch.tensor(cells_per_dim, dtype=torch.long)
+        self.width = (high - low) / self.cells_per_dim
+        strides = torch.ones(self.dim, dtype=torch.long)
+        for i in range(self.dim - 2, -1, -1):
+            strides[i] = strides[i + 1] * self.cells_per_dim[i + 1]
+        self._strides = strides
+
+    @classmethod
+    def from_spec(cls, spec: TensorSpec, cells_per_dim: int | Sequence[int]) -> GridPartition:
+        """Builds the grid over a bounded observation spec (its last dimension is the state)."""
+        if not isinstance(spec, Bounded):
+            raise TypeError(
+                f"GridPartition.from_spec needs a Bounded observation spec, got {type(spec).__name__}"
+            )
+        low = spec.space.low.reshape(-1, spec.shape[-1])[0]
+        high = spec.space.high.reshape(-1, spec.shape[-1])[0]
+        return cls(low, high, cells_per_dim)
+
+    @property
+    def num_cells(self) -> int:
+        """``M``, the number of cells."""
+        return int(self.cells_per_dim.prod())
+
+    @property
+    def diameter(self) -> float:
+        """``d_s``, the Euclidean diameter of one cell."""
+        return float(torch.linalg.vector_norm(self.width.double()))
+
+    def cell(self, obs: torch.Tensor) -> torch.Tensor:
+        """Cell index of each state, shape ``obs.shape[:-1]`` (long)."""
+        if obs.ndim == 0 or obs.shape[-1] != self.dim:
+            raise ValueError(
+                f"observation must end with the partition's dimension {self.dim}, "
+                f"got shape {tuple(obs.shape)}"
+            )
+        no_nan("observation", obs)
+        low = self.low.to(obs.device, obs.dtype)
+        width = self.width.to(obs.device, obs.dtype)
+        coords = torch.floor((obs - low) / width).long()
+        coords = torch.minimum(coords.clamp_min(0), self.cells_per_dim.to(obs.device) - 1)
+        return (coords * self._strides.to(obs.device)).sum(-1)
