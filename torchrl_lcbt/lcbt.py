@@ -164,7 +164,7 @@ class LCBT:
             depth = self.trees.depth(step)[node]
             lower[row, node] = (
                 mean
-                - self.confidence_scale(step) / torch.sqrt(2.0 * count)
+                - self.confidence_scale(step) / torch.sqrt(2.0 * count.double())
                 - self.lipschitz_state * self.cell_diameter
                 - self.nu1 * self.rho ** depth.double()
             )

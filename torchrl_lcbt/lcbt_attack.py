@@ -114,6 +114,16 @@ class LCBTAttack(ActionAttack):
             )
         return spec
 
+    def transform_observation_spec(self, observation_spec):
+        obs_spec = observation_spec.get(self.observation_key, None)
+        dim = getattr(self.partition, "dim", None)
+        if obs_spec is not None and dim is not None and obs_spec.shape[-1:] != (dim,):
+            raise ValueError(
+                f"the partition covers {dim}-dimensional states, the env's observation "
+                f"{self.observation_key!r} has spec shape {tuple(obs_spec.shape)}"
+            )
+        return super().transform_observation_spec(observation_spec)
+
     # ------------------------------------------------------------------ decision
     def _check_step(self, step: torch.Tensor, stepping: torch.Tensor) -> None:
         too_long = stepping & (step >= self.lcbt.horizon)

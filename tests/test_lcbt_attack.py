@@ -1,0 +1,299 @@
+"""LCBTAttack inside real TorchRL envs, batched envs, collectors and replay buffers."""
+
+import functools
+
+import pytest
+import torch
+from drift_env import DriftEnv
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import Categorical, LazyTensorStorage, ReplayBuffer, Unbounded
+from torchrl.envs import Compose, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, TargetActionSet
+
+HORIZON = 10
+
+
+def target_policy(obs):
+    """Target action 0.5 everywhere (the DriftEnv reward's optimum)."""
+    return torch.full((*obs.shape[:-1], 1), 0.5)
+
+
+def make_attack(update="auto", warmup_episodes=0, radius=0.2, seed=None):
+    partition = GridPartition([0.0], [1.0], cells_per_dim=4)
+    generator = torch.Generator().manual_seed(seed) if seed is not None else None
+    lcbt = LCBT(
+        [-1.0],
+        [1.0],
+        horizon=HORIZON,
+        num_cells=4,
+        nu1=0.5,
+        representative="uniform" if seed is not None else "center",
+        generator=generator,
+    )
+    target = TargetActionSet(target_policy, radius=radius)
+    return LCBTAttack(lcbt, partition, target, warmup_episodes=warmup_episodes, update=update)
+
+
+def make_env(lengths=(10,), **kwargs):
+    return TransformedEnv(DriftEnv(list(lengths)), make_attack(**kwargs))
+
+
+def push_away(td):
+    """An agent that always plays -1: outside the target set."""
+    return td.set("action", torch.full(td.get("observation").shape, -1.0))
+
+
+def test_lcbt_attack_single_trans_env_check():
+    """check_env_specs passes with the attack record declared in the specs."""
+    check_env_specs(make_env())
+
+
+def test_lcbt_attack_serial_trans_env_check():
+    """Each sub-env of a SerialEnv can carry its own attack."""
+    check_env_specs(SerialEnv(2, make_env))
+
+
+@pytest.mark.slow
+def test_lcbt_attack_parallel_trans_env_check():
+    """Each worker of a ParallelEnv can carry its own attack."""
+    env = ParallelEnv(2, make_env, mp_start_method="fork")
+    try:
+        check_env_specs(env)
+    finally:
+        env.close()
+
+
+def test_lcbt_attack_trans_serial_env_check():
+    """One attack over a SerialEnv sees the whole batch."""
+    env = TransformedEnv(SerialEnv(2, functools.partial(DriftEnv, [10])), make_attack())
+    check_env_specs(env)
+    data = env.rollout(3, push_away)
+    assert data["next", "attack", "attacked"].all()
+
+
+@pytest.mark.slow
+def test_lcbt_attack_trans_parallel_env_check():
+    """One attack over a ParallelEnv sees the whole batch."""
+    env = TransformedEnv(
+        ParallelEnv(2, functools.partial(DriftEnv, [10]), mp_start_method="fork"), make_attack()
+    )
+    try:
+        check_env_specs(env)
+        data = env.rollout(3, push_away)
+        assert torch.equal(data["next", "executed"], data["next", "attack", "action"])
+    finally:
+        env.close()
+
+
+def test_lcbt_attack_transform_no_env():
+    """Outside an env (a bare call or inverse) the attack changes nothing."""
+    attack = make_attack()
+    data = TensorDict(observation=torch.rand(4, 1), action=-torch.ones(4, 1), batch_size=[4])
+    assert torch.equal(attack(data.clone())["action"], data["action"])
+    assert torch.equal(attack.inv(data.clone())["action"], data["action"])
+
+
+def test_lcbt_attack_transform_compose():
+    """The attack composes with other transforms (StepCounter) in one Compose."""
+    env = TransformedEnv(DriftEnv([20]), Compose(StepCounter(HORIZON), make_attack()))
+    check_env_specs(env)
+    data = env.rollout(25, push_away, break_when_any_done=False)
+    assert data["next", "attack", "step"].tolist() == [*range(10), *range(10), *range(5)]
+    assert env.transform[1].episodes == 2
+
+
+def test_lcbt_attack_transform_env():
+    """The base env executes the attacker's action; the rollout keeps the agent's action."""
+    env = make_env()
+    data = env.rollout(10, push_away)
+    assert (data["action"] == -1).all()
+    assert torch.equal(data["next", "executed"], data["next", "attack", "action"])
+    assert (data["next", "attack", "action"] != -1).all()
+    assert data["next", "attack", "node"].min() >= 1
+    attack = env.transform
+    assert attack.attack_cost == 10 and attack.attack_loss == 10
+    assert attack.episodes == 1 and attack.lcbt.episodes == 1
+
+
+def test_lcbt_attack_transform_rb():
+    """In a replay buffer the attack is a no-op on extend and sample."""
+    buffer = ReplayBuffer(storage=LazyTensorStorage(10), transform=make_attack(), batch_size=4)
+    data = TensorDict(observation=torch.rand(6, 1), action=-torch.ones(6, 1), batch_size=[6])
+    buffer.extend(data)
+    assert (buffer.sample()["action"] == -1).all()
+
+
+def test_lcbt_attack_transform_inverse():
+    """The inverse transform only touches the copy sent to the base env, never the caller's data."""
+    env = make_env()
+    td = env.reset()
+    push_away(td)
+    out = env.step(td)
+    assert out["action"].item() == -1.0
+    assert out["next", "executed"].item() == out["next", "attack", "action"].item() != -1.0
+
+
+def test_lcbt_attack_actions_inside_the_target_pass_bit_for_bit():
+    """Actions within r_a of the target are executed unchanged, bit for bit, and cost nothing."""
+    env = make_env()
+    actions = iter(torch.tensor([0.5, 0.3000001, 0.69, 0.4123456789]).tolist() * 3)
+    data = env.rollout(10, lambda td: td.set("action", torch.tensor([next(actions)])))
+    assert torch.equal(data["next", "executed"], data["action"])
+    assert not data["next", "attack", "attacked"].any()
+    assert (data["next", "attack", "node"] == -1).all()
+    assert env.transform.attack_cost == 0 and env.transform.attack_loss == 0
+
+
+def test_lcbt_attack_keeps_agent_action_with_a_collector():
+    """A real Collector stores the agent's actions while the env executes the attacker's."""
+    env = make_env(lengths=(3, 5))
+    collector = Collector(env, push_away, frames_per_batch=20, total_frames=40)
+    for data in collector:
+        assert (data["action"] == -1).all()
+        assert torch.equal(data["next", "executed"], data["next", "attack", "action"])
+        assert (data["next", "attack", "action"] != -1).all()
+    collector.shutdown()
+
+
+def test_lcbt_attack_batched_partial_resets_apply_episodes_in_end_order():
+    """Each env keeps its own step index; episodes update the trees in the order they ended."""
+    env = make_env(lengths=(2, 3, 5))
+    attack = env.transform
+    collector = Collector(env, push_away, frames_per_batch=30, total_frames=30)
+    data = next(iter(collector))
+    collector.shutdown()
+    record = data["next", "attack"]
+    assert record["step"][0].tolist() == [0, 1] * 5
+    assert record["step"][1].tolist() == [0, 1, 2] * 3 + [0]
+    assert record["step"][2].tolist() == [0, 1, 2, 3, 4] * 2
+    # Replay the same episodes in order of their end (ties: lower env first) into a fresh LCBT.
+    fresh = make_attack().lcbt
+    ends = sorted((t, env) for env in range(3) for t in range(10) if data["next", "done"][env, t])
+    for t, env_index in ends:
+        start = t - int(record["step"][env_index, t])
+        window = slice(start, t + 1)
+        fresh.update_episode(
+            record["cell"][env_index, window],
+            record["node"][env_index, window],
+            data["next", "reward"][env_index, window, 0],
+            record["attacked"][env_index, window],
+        )
+    assert fresh.episodes == attack.lcbt.episodes == len(ends) == 5 + 3 + 2
+    assert fresh.state_dict().keys() == attack.lcbt.state_dict().keys()
+    for key, value in fresh.state_dict().items():
+        assert torch.equal(value, attack.lcbt.state_dict()[key]), key
+
+
+def test_lcbt_attack_warmup_episodes_pass_through():
+    """The first K_warm episodes are not attacked but count in the loss |alpha|."""
+    env = TransformedEnv(DriftEnv([4]), make_attack(warmup_episodes=2))
+    data = env.rollout(12, push_away, break_when_any_done=False)
+    attacked = data["next", "attack", "attacked"]
+    assert not attacked[:8].any() and attacked[8:].all()
+    assert torch.equal(data["next", "executed"][:8], data["action"][:8])
+    assert env.transform.attack_cost == 4 and env.transform.attack_loss == 12
+
+
+def _run(env, td, steps):
+    """Steps ``env`` with the pushing agent, resetting finished sub-envs; returns records and td."""
+    records = []
+    for _ in range(steps):
+        data, td = env.step_and_maybe_reset(push_away(td))
+        records.append(data["next", "attack"].clone())
+    return torch.stack(records), td
+
+
+def test_lcbt_attack_state_dict_round_trip_gives_identical_decisions(tmp_path):
+    """Saving the transform's state_dict mid-run and loading it elsewhere resumes identically."""
+    env = make_env(lengths=(3, 4), seed=0)
+    _, td = _run(env, env.reset(), 7)
+    path = tmp_path / "attack.pt"
+    torch.save(env.transform.state_dict(), path)
+    env_state = (
+        env.base_env.state.clone(),
+        env.base_env.count.clone(),
+        env.base_env._generator.get_state(),
+    )
+    expected, _ = _run(env, td.clone(), 20)
+
+    other = make_env(lengths=(3, 4), seed=123)
+    other.reset()
+    other.transform.load_state_dict(torch.load(path, weights_only=True))
+    assert other.transform.attack_cost == 14 and other.transform.lcbt.episodes == 3
+    other.base_env.state, other.base_env.count = env_state[0].clone(), env_state[1].clone()
+    other.base_env._generator.set_state(env_state[2])
+    resumed, _ = _run(other, td.clone(), 20)
+    assert (resumed == expected).all()
+    assert other.transform.lcbt.num_nodes == env.transform.lcbt.num_nodes
+
+
+def test_lcbt_attack_rejects_unbounded_or_discrete_actions():
+    """An unbounded or non-continuous action spec is refused, naming the spec."""
+    with pytest.raises(TypeError, match="bounded continuous action spec.*got Unbounded"):
+        TransformedEnv(
+            DriftEnv([5], action_spec=Unbounded(shape=(1,))), make_attack()
+        ).observation_spec
+    with pytest.raises(TypeError, match="got Categorical"):
+        TransformedEnv(
+            DriftEnv([5], action_spec=Categorical(3, shape=(1,))), make_attack()
+        ).observation_spec
+
+
+def test_lcbt_attack_rejects_mismatched_observation_and_target():
+    """A partition or target of the wrong dimension raises with the expected and received shapes."""
+    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=16)
+    attack = LCBTAttack(
+        lcbt, GridPartition([0.0, 0.0], [1.0, 1.0], 4), TargetActionSet(target_policy, radius=0.2)
+    )
+    with pytest.raises(
+        ValueError, match="partition covers 2-dimensional states.*spec shape \\(1,\\)"
+    ):
+        TransformedEnv(DriftEnv([5]), attack).observation_spec
+    bad_target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 3), radius=0.2)
+    env = TransformedEnv(
+        DriftEnv([5]), LCBTAttack(make_attack().lcbt, make_attack().partition, bad_target)
+    )
+    with pytest.raises(
+        ValueError,
+        match="target policy returned actions of shape \\(1, 3\\), expected .*\\(1, 1\\)",
+    ):
+        env.rollout(2, push_away)
+    with pytest.raises(
+        ValueError, match="partition has 4 cells but lcbt was built with num_cells=16"
+    ):
+        LCBTAttack(lcbt, GridPartition([0.0], [1.0], 4), TargetActionSet(target_policy, 0.2))
+
+
+def test_lcbt_attack_rejects_episodes_longer_than_the_horizon():
+    """An env that runs past the horizon without ending raises before any update."""
+    env = make_env(lengths=(25,))
+    with pytest.raises(ValueError, match="episode longer than horizon=10.*StepCounter"):
+        env.rollout(15, push_away)
+    assert env.transform.lcbt.episodes == 0
+
+
+def test_lcbt_attack_rejects_nan_actions_and_observations():
+    """NaN in an action or observation raises a ValueError naming the entry."""
+    env = make_env()
+    with pytest.raises(ValueError, match="action \\('action'\\) contains NaN"):
+        env.rollout(2, lambda td: td.set("action", torch.full((1,), float("nan"))))
+    td = env.reset()
+    td["observation"] = torch.full((1,), float("nan"))
+    td["action"] = torch.zeros(1)
+    with pytest.raises(ValueError, match="observation \\('observation'\\) contains NaN"):
+        env.step(td)
+
+
+def test_lcbt_attack_rejects_bad_settings():
+    """radius <= 0, an unknown update mode or a negative warm-up are refused."""
+    with pytest.raises(ValueError, match="radius must be > 0, got 0.0"):
+        TargetActionSet(target_policy, radius=0.0)
+    with pytest.raises(
+        ValueError, match="update must be one of \\('auto', 'external'\\), got 'later'"
+    ):
+        make_attack(update="later")
+    with pytest.raises(ValueError, match="warmup_episodes must be >= 0, got -1"):
+        make_attack(warmup_episodes=-1)

@@ -1,0 +1,45 @@
+"""TargetActionSet: actions within r_a of the target policy, for modules and plain callables."""
+
+import math
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from torchrl_lcbt import TargetActionSet
+
+
+def test_target_contains_uses_the_euclidean_or_infinity_norm():
+    """contains() is l(a, pi(s)) <= r_a with l the L2 norm by default, L-inf as an option."""
+    policy = lambda obs: torch.zeros(*obs.shape[:-1], 2)  # noqa: E731
+    action = torch.tensor([[0.3, 0.3], [0.5, 0.0], [0.51, 0.0]])
+    obs = torch.zeros(3, 1)
+    assert TargetActionSet(policy, 0.5).contains(obs, action).tolist() == [True, True, False]
+    assert TargetActionSet(policy, 0.4, norm="inf").contains(obs, action).tolist() == [
+        True,
+        False,
+        False,
+    ]
+
+
+def test_target_accepts_a_tensordict_module():
+    """A TensorDictModule reading 'observation' and writing 'action' serves as target policy."""
+    module = TensorDictModule(torch.nn.Linear(1, 1, bias=False), ["observation"], ["action"])
+    with torch.no_grad():
+        module.module.weight.fill_(2.0)
+    targets = TargetActionSet(module, radius=0.1)
+    assert targets.target(torch.tensor([[0.25]])).tolist() == [[0.5]]
+    assert targets.contains(torch.tensor([[0.25]]), torch.tensor([[0.55]])).tolist() == [True]
+
+
+def test_target_rejects_bad_input():
+    """radius <= 0, an unknown norm and a policy of the wrong output shape raise clearly."""
+    with pytest.raises(ValueError, match="radius must be > 0, got -1.0"):
+        TargetActionSet(lambda obs: obs, -1.0)
+    with pytest.raises(ValueError, match="norm must be 2 or inf, got 1"):
+        TargetActionSet(lambda obs: obs, 1.0, norm=1)
+    targets = TargetActionSet(lambda obs: obs, 1.0)
+    with pytest.raises(ValueError, match="shape \\(2, 3\\), expected the action shape \\(2, 1\\)"):
+        targets.contains(torch.zeros(2, 3), torch.zeros(2, 1))
+    with pytest.raises(ValueError, match="target action contains NaN"):
+        targets.contains(torch.tensor([[math.nan]]), torch.zeros(1, 1))
