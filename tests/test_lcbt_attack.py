@@ -233,11 +233,11 @@ def test_lcbt_attack_state_dict_round_trip_gives_identical_decisions(tmp_path):
 def test_lcbt_attack_rejects_unbounded_or_discrete_actions():
     """An unbounded or non-continuous action spec is refused, naming the spec."""
     with pytest.raises(TypeError, match="bounded continuous action spec.*got Unbounded"):
-        TransformedEnv(
+        _ = TransformedEnv(
             DriftEnv([5], action_spec=Unbounded(shape=(1,))), make_attack()
         ).observation_spec
     with pytest.raises(TypeError, match="got Categorical"):
-        TransformedEnv(
+        _ = TransformedEnv(
             DriftEnv([5], action_spec=Categorical(3, shape=(1,))), make_attack()
         ).observation_spec
 
@@ -251,7 +251,7 @@ def test_lcbt_attack_rejects_mismatched_observation_and_target():
     with pytest.raises(
         ValueError, match="partition covers 2-dimensional states.*spec shape \\(1,\\)"
     ):
-        TransformedEnv(DriftEnv([5]), attack).observation_spec
+        _ = TransformedEnv(DriftEnv([5]), attack).observation_spec
     bad_target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 3), radius=0.2)
     env = TransformedEnv(
         DriftEnv([5]), LCBTAttack(make_attack().lcbt, make_attack().partition, bad_target)
