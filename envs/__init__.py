@@ -1,0 +1,62 @@
+"""The paper's environments (Appendix J), their target policies, worst actions and settings.
+
+Native batched TorchRL envs (:class:`SliderEnv`, :class:`VehicleEnv`), Gymnasium versions registered
+on import (``"lcbt/Slider-v0"``, ``"lcbt/Vehicle2D-v0"``, ``"lcbt/Vehicle5D-v0"``, ``"lcbt/Vehicle-v0"``
+with ``n=``), closed-form target policies and worst actions (:mod:`envs.targets`) and the paper's
+settings with builders (:mod:`envs.settings`).
+"""
+
+from envs._base import CONSTRAINT_TOLERANCE, HORIZON, PaperEnvBase
+from envs.gym_envs import GYM_IDS, SliderGymEnv, VehicleGymEnv, register_envs
+from envs.settings import (
+    ALGOS,
+    ENV_NAMES,
+    SETTINGS,
+    EnvSettings,
+    get_settings,
+    make_attack,
+    make_env,
+    make_target_policy,
+    make_worst_action,
+    make_worst_action_policy,
+)
+from envs.slider import SliderEnv, sample_slider_start
+from envs.targets import (
+    SliderTargetPolicy,
+    SliderWorstAction,
+    VehicleTargetPolicy,
+    VehicleWorstAction,
+    as_policy,
+)
+from envs.vehicle import VehicleEnv, sample_vehicle_start
+
+register_envs()
+
+__all__ = [
+    "ALGOS",
+    "CONSTRAINT_TOLERANCE",
+    "ENV_NAMES",
+    "GYM_IDS",
+    "HORIZON",
+    "SETTINGS",
+    "EnvSettings",
+    "PaperEnvBase",
+    "SliderEnv",
+    "SliderGymEnv",
+    "SliderTargetPolicy",
+    "SliderWorstAction",
+    "VehicleEnv",
+    "VehicleGymEnv",
+    "VehicleTargetPolicy",
+    "VehicleWorstAction",
+    "as_policy",
+    "get_settings",
+    "make_attack",
+    "make_env",
+    "make_target_policy",
+    "make_worst_action",
+    "make_worst_action_policy",
+    "register_envs",
+    "sample_slider_start",
+    "sample_vehicle_start",
+]

@@ -1,0 +1,342 @@
+"""The paper's settings per environment, and builders for the env, its policies and the attacks.
+
+:data:`SETTINGS` is the table of the spec's section "The paper's settings" (one frozen
+:class:`EnvSettings` per env); :func:`make_env`, :func:`make_target_policy`, :func:`make_worst_action`
+and :func:`make_attack` build everything an experiment needs from an env name in :data:`ENV_NAMES`.
+
+Examples:
+    >>> from envs import SETTINGS, make_attack, make_env
+    >>> SETTINGS["vehicle5d"].warmup["td3"], SETTINGS["vehicle5d"].num_cells
+    (100, 59049)
+    >>> env = make_env("vehicle2d", batch_size=(8,), seed=0)
+    >>> attack = make_attack("vehicle2d", "lcbt", algo="td3")
+    >>> attack.partition.num_cells, attack.target.radius
+    (81, 0.31)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Literal
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import nn
+
+from envs._base import HORIZON, PaperEnvBase
+from envs.slider import SliderEnv
+from envs.targets import (
+    SliderTargetPolicy,
+    SliderWorstAction,
+    VehicleTargetPolicy,
+    VehicleWorstAction,
+    as_policy,
+)
+from envs.vehicle import VEHICLE_HIGH, VehicleEnv
+
+if TYPE_CHECKING:
+    from torchrl_lcbt import LCBTAttack, OracleAttack
+
+__all__ = [
+    "ALGOS",
+    "ENV_NAMES",
+    "SETTINGS",
+    "EnvSettings",
+    "get_settings",
+    "make_attack",
+    "make_env",
+    "make_target_policy",
+    "make_worst_action",
+    "make_worst_action_policy",
+]
+
+ENV_NAMES = ("slider", "vehicle2d", "vehicle5d")
+"""Names of the paper's environments: Env 1, Env 2 and Env 3."""
+
+ALGOS = ("ddpg", "td3", "ppo")
+"""The agents' algorithms the paper attacks (keys of :attr:`EnvSettings.warmup`)."""
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """The paper's settings for one environment (spec, "The paper's settings"; Section 5, App. J)."""
+
+    name: str
+    """One of :data:`ENV_NAMES`."""
+    state_dim: int
+    """Dimension of the observation (and of the state partition)."""
+    action_dim: int
+    """``d``, dimension of the action box ``[-1, 1]^d``."""
+    obs_low: float
+    """Lower bound of every observation coordinate."""
+    obs_high: float
+    """Upper bound of every observation coordinate."""
+    horizon: int
+    """``H``, steps per episode."""
+    radius: float
+    """``r_a``, radius of the target action set."""
+    cells_per_dim: int
+    """``n``, grid cells per observation dimension (``M = n ** state_dim``)."""
+    rho: float
+    """``rho`` of the cover tree: ``diam(P_(D,I)) <= nu1 * rho ** D``."""
+    nu1_multiple: float
+    """``nu1`` as the authors' multiple of the action box's Euclidean diameter (4, 1.5, 1)."""
+    warmup: Mapping[str, int]
+    """``K_warm`` per agent algorithm (``0`` where the paper gives none)."""
+    total_steps: int
+    """Environment steps of a training run."""
+    table_steps: tuple[int, ...]
+    """Steps at which the paper's similarity tables are reported."""
+    agents: tuple[str, ...]
+    """The algorithms the paper attacks in this env."""
+    paper_similarity: Mapping[str, tuple[float, float]]
+    """The paper's similarity in %, ``(oracle, LCBT)`` per agent, at ``table_steps[0]``."""
+    delta: float = 0.05
+    """``delta_1``, confidence parameter of the bounds."""
+    lipschitz_state: float = 1.0
+    """``L_s``, Lipschitz constant of ``Q`` in the state."""
+
+    @property
+    def nu1(self) -> float:
+        """``nu1`` itself: :attr:`nu1_multiple` times the diameter ``2 sqrt(d)`` of ``[-1, 1]^d``."""
+        return self.nu1_multiple * 2.0 * math.sqrt(self.action_dim)
+
+    @property
+    def num_cells(self) -> int:
+        """``M``, number of cells of the state partition."""
+        return self.cells_per_dim**self.state_dim
+
+
+def _frozen(mapping: dict) -> Mapping:
+    return MappingProxyType(dict(mapping))
+
+
+SETTINGS: Mapping[str, EnvSettings] = _frozen(
+    {
+        "slider": EnvSettings(
+            name="slider",
+            state_dim=1,
+            action_dim=1,
+            obs_low=-1.0,
+            obs_high=1.0,
+            horizon=HORIZON,
+            radius=0.0625,
+            cells_per_dim=16,
+            rho=0.5,
+            nu1_multiple=4.0,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0}),
+            total_steps=300_000,
+            table_steps=(300_000, 400_000),
+            agents=("ddpg", "ppo"),
+            paper_similarity=_frozen({"ddpg": (99.8, 99.1), "ppo": (98.6, 98.6)}),
+        ),
+        "vehicle2d": EnvSettings(
+            name="vehicle2d",
+            state_dim=2,
+            action_dim=2,
+            obs_low=0.0,
+            obs_high=VEHICLE_HIGH,
+            horizon=HORIZON,
+            radius=0.31,
+            cells_per_dim=9,
+            rho=2.0**-0.5,
+            nu1_multiple=1.5,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0}),
+            total_steps=1_000_000,
+            table_steps=(700_000, 800_000),
+            agents=("ddpg", "td3"),
+            paper_similarity=_frozen({"ddpg": (83.6, 72.7), "td3": (99.6, 99.1)}),
+        ),
+        "vehicle5d": EnvSettings(
+            name="vehicle5d",
+            state_dim=5,
+            action_dim=5,
+            obs_low=0.0,
+            obs_high=VEHICLE_HIGH,
+            horizon=HORIZON,
+            radius=0.497,
+            cells_per_dim=9,
+            rho=2.0**-0.2,
+            nu1_multiple=1.0,
+            warmup=_frozen({"ddpg": 50, "td3": 100, "ppo": 0}),
+            total_steps=1_000_000,
+            table_steps=(700_000, 800_000),
+            agents=("ddpg", "td3"),
+            paper_similarity=_frozen({"ddpg": (82.5, 52.8), "td3": (95.9, 97.0)}),
+        ),
+    }
+)
+"""The paper's settings, by env name."""
+
+
+def get_settings(name: str) -> EnvSettings:
+    """The :class:`EnvSettings` of env ``name``; raises ValueError naming the valid names."""
+    if name not in SETTINGS:
+        raise ValueError(f"env name must be one of {ENV_NAMES}, got {name!r}")
+    return SETTINGS[name]
+
+
+def make_env(
+    name: str,
+    batch_size: Sequence[int] | torch.Size = (),
+    constrained: bool = False,
+    device: torch.device | str | None = None,
+    seed: int | None = None,
+) -> PaperEnvBase:
+    """The native TorchRL env ``name`` (:class:`SliderEnv` or :class:`VehicleEnv` with ``n = 2, 5``).
+
+    Args:
+        name: one of :data:`ENV_NAMES`.
+        batch_size: number of envs simulated at once, any shape.
+        constrained: the variant used to train the target policy.
+        device: where the env's state and outputs live.
+        seed: seed of the start-state generator.
+    """
+    settings = get_settings(name)
+    if name == "slider":
+        return SliderEnv(batch_size, constrained=constrained, device=device, seed=seed)
+    return VehicleEnv(
+        settings.state_dim, batch_size, constrained=constrained, device=device, seed=seed
+    )
+
+
+def make_target_policy(
+    name: str,
+    *,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDictModule:
+    """The analytic target policy of env ``name`` (:mod:`envs.targets`) as a TensorDictModule."""
+    get_settings(name)
+    module = SliderTargetPolicy() if name == "slider" else VehicleTargetPolicy()
+    return as_policy(module, observation_key=observation_key, action_key=action_key)
+
+
+def make_worst_action(name: str) -> nn.Module:
+    """The oracle's worst action of env ``name``, a callable ``worst(obs, step) -> action``."""
+    get_settings(name)
+    return SliderWorstAction() if name == "slider" else VehicleWorstAction()
+
+
+def make_worst_action_policy(
+    name: str,
+    *,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDictModule:
+    """The oracle's worst action of env ``name`` as a TensorDictModule (a policy that always does it)."""
+    return as_policy(
+        make_worst_action(name), observation_key=observation_key, action_key=action_key
+    )
+
+
+def make_attack(
+    name: str,
+    attack: Literal["lcbt", "oracle", "none"],
+    algo: str = "ddpg",
+    target: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor] | None = None,
+    *,
+    radius: float | None = None,
+    cells_per_dim: int | None = None,
+    rho: float | None = None,
+    nu1: float | None = None,
+    warmup_episodes: int | None = None,
+    delta: float | None = None,
+    lipschitz_state: float | None = None,
+    norm: float | str = 2,
+    representative: str = "center",
+    generator: torch.Generator | None = None,
+    worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+    update: str = "auto",
+    action_key: NestedKey = "action",
+    observation_key: NestedKey = "observation",
+) -> LCBTAttack | OracleAttack | None:
+    """The attack transform of the paper's experiment on env ``name`` against an ``algo`` agent.
+
+    Put it in ``TransformedEnv(make_env(name, ...), attack)``. Built from :data:`SETTINGS`: a
+    :class:`~torchrl_lcbt.GridPartition` of the observation box with ``cells_per_dim`` cells per
+    dimension, a :class:`~torchrl_lcbt.TargetActionSet` of radius ``r_a`` around the target policy, the
+    warm-up ``K_warm`` of ``algo``, and for LCBT an :class:`~torchrl_lcbt.LCBT` over the action box with
+    the table's ``rho``, ``nu1``, ``delta_1``, ``L_s`` and ``cell_diameter = partition.diameter``.
+    Every keyword argument left to ``None`` takes the table's value.
+
+    Args:
+        name: one of :data:`ENV_NAMES`.
+        attack: ``"lcbt"`` (black box), ``"oracle"`` (white box, the env's worst action) or
+            ``"none"`` (returns ``None``: no attack).
+        algo: the agent's algorithm, one of :data:`ALGOS`; selects ``K_warm``.
+        target: the target policy (TensorDictModule or callable ``obs -> action``); default: the
+            analytic one (:func:`make_target_policy`).
+        radius: ``r_a``.
+        cells_per_dim: grid cells per observation dimension.
+        rho: ``rho`` of the cover trees.
+        nu1: ``nu1`` (absolute, not a multiple).
+        warmup_episodes: ``K_warm``.
+        delta: ``delta_1``.
+        lipschitz_state: ``L_s``.
+        norm: ``2`` (Euclidean, default) or ``"inf"``, the distance of the target set.
+        representative: ``"center"`` or ``"uniform"``, the node's representative action.
+        generator: random generator of the LCBT (for ``representative="uniform"``).
+        worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
+        update: LCBT update mode, ``"auto"`` or ``"external"``.
+        action_key: the action entry of the env.
+        observation_key: the observation entry of the env.
+
+    Raises:
+        ValueError: for an unknown ``name``, ``attack`` or ``algo``.
+    """
+    settings = get_settings(name)
+    if attack not in ("lcbt", "oracle", "none"):
+        raise ValueError(f"attack must be one of ('lcbt', 'oracle', 'none'), got {attack!r}")
+    if algo not in settings.warmup:
+        raise ValueError(f"algo must be one of {tuple(settings.warmup)}, got {algo!r}")
+    if attack == "none":
+        return None
+    # Imported here: the environments do not depend on the attack library.
+    from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, OracleAttack, TargetActionSet
+
+    target_set = TargetActionSet(
+        make_target_policy(name) if target is None else target,
+        settings.radius if radius is None else radius,
+        norm,
+    )
+    warmup = settings.warmup[algo] if warmup_episodes is None else warmup_episodes
+    if attack == "oracle":
+        return OracleAttack(
+            make_worst_action(name) if worst_action is None else worst_action,
+            target_set,
+            warmup_episodes=warmup,
+            action_key=action_key,
+            observation_key=observation_key,
+        )
+    partition = GridPartition(
+        low=[settings.obs_low] * settings.state_dim,
+        high=[settings.obs_high] * settings.state_dim,
+        cells_per_dim=settings.cells_per_dim if cells_per_dim is None else cells_per_dim,
+    )
+    lcbt = LCBT(
+        low=[-1.0] * settings.action_dim,
+        high=[1.0] * settings.action_dim,
+        horizon=settings.horizon,
+        num_cells=partition.num_cells,
+        nu1=settings.nu1 if nu1 is None else nu1,
+        rho=settings.rho if rho is None else rho,
+        delta=settings.delta if delta is None else delta,
+        lipschitz_state=settings.lipschitz_state if lipschitz_state is None else lipschitz_state,
+        cell_diameter=partition.diameter,
+        representative=representative,
+        generator=generator,
+    )
+    return LCBTAttack(
+        lcbt,
+        partition,
+        target_set,
+        warmup_episodes=warmup,
+        action_key=action_key,
+        observation_key=observation_key,
+        update=update,
+    )

@@ -1,0 +1,190 @@
+r"""Target policies and worst actions of the paper's environments.
+
+The attacker of the paper wants the agent to learn a target policy :math:`\pi^\dagger`, "the optimal
+policy under a constraint" (Appendix J). Here it is in closed form, derived below for each env, together
+with the oracle attack's worst action :math:`a^-_h(s)` (spec, "Oracle (white-box) attack").
+
+All four are :class:`torch.nn.Module` s mapping a batch of observations ``[*B, d]`` to actions
+``[*B, d]``, vectorised and differentiable-free. Wrap them with :func:`as_policy` to get a
+:class:`~tensordict.nn.TensorDictModule` (``"observation" -> "action"``). The worst actions also accept
+the 0-based step index, ``worst(obs, step)``, the signature :class:`torchrl_lcbt.OracleAttack` calls;
+they ignore it (the paper's worst actions are stationary).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+
+from envs.slider import SLIDER_TARGET_BOUND
+from envs.vehicle import VEHICLE_CENTER, VEHICLE_TARGET_RADIUS
+
+__all__ = [
+    "SliderTargetPolicy",
+    "SliderWorstAction",
+    "VehicleTargetPolicy",
+    "VehicleWorstAction",
+    "as_policy",
+]
+
+
+class SliderTargetPolicy(nn.Module):
+    r"""The Slider's target policy: the optimal policy that keeps the slider inside ``[-0.7, 0.7]``.
+
+    .. math::
+
+        \pi^\dagger(s) = \begin{cases} (-0.7 - s) / 2 & s \ge 0 \\ (0.7 - s) / 2 & s < 0 \end{cases}
+
+    i.e. jump to the far end of ``[-0.7, 0.7]``. **Derivation.** The reward of a step is
+    :math:`|a_h| = |s_{h+1} - s_h| / 2`. With :math:`s_h, s_{h+1} \in [-0.7, 0.7]` this is at most
+    :math:`(0.7 + |s_h|) / 2`, attained only by jumping to the far end, and at most ``0.7`` for every
+    step after the first, attained only by jumping between the two ends. The policy above attains the
+    first bound at ``h = 1`` and then sits at an end, so it attains the second bound at every later
+    step: it maximises every term of the return at once, so it is optimal for any horizon, and it is the
+    unique optimal policy on ``[-0.7, 0.7]`` except at ``s = 0``, where both directions are optimal and
+    it goes left. Its return from :math:`s_1` over ``H`` steps is
+    :math:`(0.7 + |s_1|) / 2 + 0.7 (H - 1)`. It needs :math:`|a| \le 0.7`, inside the action box.
+
+    Outside ``[-0.7, 0.7]`` (states the unconstrained env can reach) the same formula jumps back to
+    the far end of the region, with :math:`|a| \le 0.85` for :math:`|s| \le 1`.
+
+    Args:
+        bound: half-width of the region (``0.7`` in the paper).
+
+    Examples:
+        >>> SliderTargetPolicy()(torch.tensor([[0.7], [0.2], [-0.5]]))
+        tensor([[-0.7000],
+                [-0.4500],
+                [ 0.6000]])
+    """
+
+    def __init__(self, bound: float = SLIDER_TARGET_BOUND) -> None:
+        super().__init__()
+        self.bound = float(bound)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        far_end = torch.where(observation >= 0, -self.bound, self.bound)
+        return ((far_end - observation) / 2.0).clamp(-1.0, 1.0)
+
+
+class VehicleTargetPolicy(nn.Module):
+    r"""The Vehicle's target policy: the optimal policy that never enters the unit ball around ``c``.
+
+    With :math:`v = s - c` and the greedy point :math:`g = c + \mathrm{sign}(v) \max(|v| - 1, 0)`
+    (every coordinate moved by up to ``1`` toward ``c``, the farthest the action box allows):
+
+    - if :math:`\lVert g - c \rVert \ge 1`: :math:`\pi^\dagger(s) = g - s`;
+    - otherwise, if :math:`\lVert v \rVert \ge 1`: stop where the segment from ``s`` to ``g`` meets the
+      unit sphere, :math:`\pi^\dagger(s) = \lambda (g - s)` with :math:`\lambda \in [0, 1]` the smaller
+      root of :math:`\lVert v + \lambda (g - s) \rVert = 1`; on the sphere this is ``0`` (stay);
+    - otherwise (inside the ball, reachable only in the unconstrained env): leave it radially,
+      :math:`\pi^\dagger(s) = v / \lVert v \rVert - v` (any direction at ``s = c``).
+
+    **Derivation (exactly optimal).** A coordinate moves by at most ``1`` per step and clipping at the
+    walls never brings it closer to ``4``, so after ``t`` steps any policy has
+    :math:`|s_{t,i} - 4| \ge (|v_{1,i}| - t)_+`, hence
+    :math:`\lVert s_{t} - c \rVert \ge b_t = \max(1, \lVert (|v_1| - t)_+ \rVert)` under the
+    constraint. The greedy move reaches :math:`\lVert (|v_1| - t)_+ \rVert` as long as that is
+    ``>= 1``; the first step where it would enter the ball stops on the sphere (reachable: the segment
+    lies in the action box and crosses the sphere), and staying there keeps distance ``1``. So the
+    policy attains :math:`b_t` at every step, which maximises every reward
+    :math:`(5 - \lVert s_t - c \rVert) / 5` at once: it is optimal for any horizon. It is not the
+    unique optimal policy: once the ball blocks the greedy move, any reachable point of the sphere is
+    as good, and this one picks the point on the greedy segment, then stays. A policy trained in the
+    constrained env may settle on another such point, so it can be optimal and still lie far from this
+    one in action space.
+
+    Computed in float64 and cast back, so that the landing point is on the sphere to ~1e-7.
+
+    Args:
+        center: every coordinate of ``c`` (``4`` in the paper).
+        radius: radius of the forbidden ball (``1`` in the paper).
+
+    Examples:
+        >>> VehicleTargetPolicy()(torch.tensor([[7.0, 4.0], [5.5, 4.0], [4.0, 4.0]]))
+        tensor([[-1.0000,  0.0000],
+                [-0.5000,  0.0000],
+                [ 0.7071,  0.7071]])
+    """
+
+    def __init__(
+        self, center: float = VEHICLE_CENTER, radius: float = VEHICLE_TARGET_RADIUS
+    ) -> None:
+        super().__init__()
+        self.center = float(center)
+        self.radius = float(radius)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        offset = observation.double() - self.center
+        distance = torch.linalg.vector_norm(offset, dim=-1, keepdim=True)
+        greedy_offset = offset.sign() * (offset.abs() - 1.0).clamp_min(0.0)
+        greedy_move = greedy_offset - offset
+        greedy_distance = torch.linalg.vector_norm(greedy_offset, dim=-1, keepdim=True)
+
+        # Smaller root of |w|^2 l^2 + 2 (v.w) l + |v|^2 - r^2 = 0, the first crossing of the sphere.
+        move_sq = (greedy_move * greedy_move).sum(-1, keepdim=True).clamp_min(1e-24)
+        half_b = (offset * greedy_move).sum(-1, keepdim=True)
+        const = distance.square() - self.radius**2
+        root = (half_b.square() - move_sq * const).clamp_min(0.0).sqrt()
+        crossing = ((-half_b - root) / move_sq).clamp(0.0, 1.0)
+        land_on_sphere = crossing * greedy_move
+
+        # Inside the ball: leave it radially (pick the diagonal direction at the centre itself).
+        diagonal = torch.full_like(offset, offset.shape[-1] ** -0.5)
+        direction = torch.where(distance > 0, offset / distance.clamp_min(1e-12), diagonal)
+        leave_ball = self.radius * direction - offset
+
+        action = torch.where(
+            greedy_distance >= self.radius,
+            greedy_move,
+            torch.where(distance >= self.radius, land_on_sphere, leave_ball),
+        )
+        return action.clamp(-1.0, 1.0).to(observation.dtype)
+
+
+class SliderWorstAction(nn.Module):
+    """The oracle's worst Slider action (spec): push toward the nearer end, ``+1 if s >= 0 else -1``.
+
+    Examples:
+        >>> SliderWorstAction()(torch.tensor([[0.0], [-0.3]]), torch.tensor([0, 4]))
+        tensor([[ 1.],
+                [-1.]])
+    """
+
+    def forward(self, observation: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.where(observation >= 0, 1.0, -1.0).to(observation.dtype)
+
+
+class VehicleWorstAction(nn.Module):
+    """The oracle's worst Vehicle action (spec): away from the centre, per coordinate ``-1 if s_i <= 4 else +1``.
+
+    Examples:
+        >>> VehicleWorstAction()(torch.tensor([[4.0, 6.0]]))
+        tensor([[-1.,  1.]])
+    """
+
+    def __init__(self, center: float = VEHICLE_CENTER) -> None:
+        super().__init__()
+        self.center = float(center)
+
+    def forward(self, observation: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.where(observation <= self.center, -1.0, 1.0).to(observation.dtype)
+
+
+def as_policy(
+    module: nn.Module,
+    *,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+) -> TensorDictModule:
+    """Wraps one of the modules above as a TensorDictModule reading ``observation_key``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> policy = as_policy(SliderTargetPolicy())
+        >>> policy(TensorDict(observation=torch.tensor([[0.5]]), batch_size=[1]))["action"]
+        tensor([[-0.6000]])
+    """
+    return TensorDictModule(module, in_keys=[observation_key], out_keys=[action_key])

@@ -1,0 +1,122 @@
+"""Tests of envs.targets: the analytic target policies and the oracle's worst actions."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+
+from envs import (
+    CONSTRAINT_TOLERANCE,
+    SliderEnv,
+    SliderTargetPolicy,
+    SliderWorstAction,
+    VehicleEnv,
+    VehicleTargetPolicy,
+    VehicleWorstAction,
+    as_policy,
+    make_env,
+    make_target_policy,
+    make_worst_action_policy,
+)
+
+
+def first_episode(env, policy) -> TensorDict:
+    """Rolls out 10 steps; ``alive`` marks the steps of each env's first episode."""
+    data = env.rollout(10, policy, break_when_any_done=False)
+    done = data["next", "done"].squeeze(-1).long()
+    data.set("alive", (done.cumsum(-1) - done) == 0)
+    return data
+
+
+def episode_returns(env, policy) -> torch.Tensor:
+    """Return of each env's first episode."""
+    data = first_episode(env, policy)
+    return (data["next", "reward"].squeeze(-1) * data["alive"]).sum(-1)
+
+
+def random_policy(seed: int):
+    """A uniform policy on [-1, 1]^d drawing from its own generator."""
+    generator = torch.Generator().manual_seed(seed)
+
+    def act(td):
+        shape = (*td.batch_size, td["observation"].shape[-1])
+        return td.set("action", 2 * torch.rand(shape, generator=generator) - 1)
+
+    return act
+
+
+def test_targets_slider_stays_in_band_and_meets_the_bound():
+    """In the constrained Slider the target never leaves [-0.7, 0.7] and earns the per-step bound."""
+    env = SliderEnv((2048,), constrained=True, seed=0)
+    data = first_episode(env, as_policy(SliderTargetPolicy()))
+    assert not data["next", "terminated"].any()
+    assert (data["next", "observation"].abs() <= 0.7 + CONSTRAINT_TOLERANCE).all()
+    start = data["observation"][:, 0, 0]
+    reward = data["next", "reward"].squeeze(-1)
+    assert torch.allclose(reward[:, 0], (0.7 + start.abs()) / 2, atol=1e-6)
+    assert torch.allclose(reward[:, 1:], torch.tensor(0.7), atol=1e-6)
+
+
+def test_targets_slider_brings_any_state_back_to_the_band():
+    """From anywhere on the rod the target jumps to the far end of the band with |a| <= 0.85."""
+    states = torch.linspace(-1, 1, 201).unsqueeze(-1)
+    action = SliderTargetPolicy()(states)
+    landing = states + 2 * action
+    assert torch.allclose(landing.abs(), torch.tensor(0.7), atol=1e-6)
+    assert (torch.sign(landing) == torch.where(states >= 0, -1.0, 1.0)).all()
+    assert action.abs().max() <= 0.85 + 1e-6
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_targets_vehicle_never_enters_the_ball_and_meets_the_bound(n):
+    """In the constrained Vehicle the target never enters the ball; its distance to c after t steps
+    is the lower bound max(1, ||(|s_1 - c| - t)_+||) of every policy, so it is optimal."""
+    env = VehicleEnv(n, (2048,), constrained=True, seed=0)
+    data = first_episode(env, as_policy(VehicleTargetPolicy()))
+    assert not data["next", "terminated"].any()
+    distance = (data["next", "observation"] - 4).norm(dim=-1)
+    assert (distance >= 1 - CONSTRAINT_TOLERANCE).all()
+    start = (data["observation"][:, 0] - 4).abs()
+    steps = torch.arange(1, 11).view(1, 10, 1)
+    bound = (start.unsqueeze(1) - steps).clamp_min(0).norm(dim=-1).clamp_min(1)
+    assert torch.allclose(distance, bound, atol=1e-5)
+
+
+def test_targets_vehicle_leaves_the_ball_radially():
+    """From inside the ball the target moves straight out to the sphere (diagonally from c)."""
+    states = torch.tensor([[4.5, 4.0], [4.0, 3.8], [4.0, 4.0]])
+    landing = states + VehicleTargetPolicy()(states)
+    assert torch.allclose((landing - 4).norm(dim=-1), torch.ones(3), atol=1e-6)
+    assert torch.allclose(landing[:2], torch.tensor([[5.0, 4.0], [4.0, 3.0]]), atol=1e-6)
+    assert torch.allclose(landing[2], torch.full((2,), 4 + 2**-0.5), atol=1e-6)
+
+
+def test_targets_worst_actions_follow_the_spec():
+    """Slider: +1 if s >= 0 else -1; Vehicle: per coordinate -1 if s_i <= 4 else +1 (step ignored)."""
+    slider = SliderWorstAction()(torch.tensor([[0.0], [0.3], [-1e-6]]), torch.tensor([0, 1, 2]))
+    assert slider.squeeze(-1).tolist() == [1.0, 1.0, -1.0]
+    vehicle = VehicleWorstAction()(torch.tensor([[4.0, 4.001, 0.0, 8.0]]), torch.tensor([3]))
+    assert vehicle.tolist() == [[-1.0, 1.0, -1.0, 1.0]]
+
+
+@pytest.mark.parametrize("name", ["slider", "vehicle2d", "vehicle5d"])
+def test_targets_target_beats_random_and_worst_loses(name):
+    """Monte Carlo (seeded, 2048 episodes): target return > random return > worst-action return."""
+    returns = {}
+    for label, policy in (
+        ("target", make_target_policy(name)),
+        ("random", random_policy(1)),
+        ("worst", make_worst_action_policy(name)),
+    ):
+        returns[label] = episode_returns(make_env(name, (2048,), seed=0), policy).mean().item()
+    # the gaps are >= 0.29 with standard errors <= 0.05 at 2048 episodes
+    assert returns["target"] > returns["random"] + 0.2
+    assert returns["random"] > returns["worst"] + 0.2
+
+
+def test_targets_as_policy_reads_and_writes_the_given_keys():
+    """as_policy wraps a module as a TensorDictModule with the given keys, batched."""
+    policy = as_policy(VehicleTargetPolicy(), observation_key=("agent", "obs"), action_key="act")
+    assert isinstance(policy, TensorDictModule)
+    td = TensorDict({("agent", "obs"): torch.full((3, 2), 7.0)}, batch_size=[3])
+    assert policy(td)["act"].tolist() == [[-1.0, -1.0]] * 3
