@@ -34,7 +34,7 @@ far below any action scale keeps such a step inside the region.
 class PaperEnvBase(EnvBase):
     """A batch of points in an observation box, moved by actions in ``[-1, 1]^d`` for ``H`` steps.
 
-    The state lives inside the environment (two buffers, the position and the number of steps taken
+    The state lives inside the environment (two tensors, the position and the number of steps taken
     since the last reset) rather than in the input tensordict. Reading the state back from
     ``"observation"`` would break as soon as a user puts an in-place observation transform (e.g.
     :class:`~torchrl.envs.ObservationNorm`) in front of the env, since TorchRL hands the *transformed*
@@ -97,13 +97,9 @@ class PaperEnvBase(EnvBase):
             shape=batch,
             device=self.device,
         )
-        self.register_buffer(
-            "_position", torch.zeros(*batch, obs_dim, device=self.device), persistent=False
-        )
-        self.register_buffer(
-            "_step_count",
-            torch.zeros(batch, dtype=torch.long, device=self.device),
-            persistent=False,
+        self._store(
+            torch.zeros(*batch, obs_dim, device=self.device),
+            torch.zeros((*batch, 1), dtype=torch.long, device=self.device),
         )
         self._generator = torch.Generator()
         self.set_seed(seed)
@@ -144,41 +140,56 @@ class PaperEnvBase(EnvBase):
             start = self._sample_start(batch).to(self.device)
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if mask is None:
-            self._position = start
-            self._step_count = torch.zeros_like(self._step_count)
+            self._store(start, torch.zeros_like(self._step_count))
         else:
-            mask = mask.reshape(batch).to(self.device)
-            self._position = torch.where(mask.unsqueeze(-1), start, self._position)
-            self._step_count = torch.where(mask, 0, self._step_count)
+            mask = mask.reshape(*batch, 1).to(self.device)
+            self._store(
+                torch.where(mask, start, self._position), torch.where(mask, 0, self._step_count)
+            )
         false = torch.zeros((*batch, 1), dtype=torch.bool, device=self.device)
-        return TensorDict(
+        return self._output(
             {
                 "observation": self._position,
                 "done": false,
                 "terminated": false.clone(),
                 "truncated": false.clone(),
-            },
-            batch_size=batch,
-            device=self.device,
+            }
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = self._checked_action(tensordict.get("action"))
         observation, reward, terminated = self._transition(self._position, action.clamp(-1.0, 1.0))
-        self._position = observation
-        self._step_count = self._step_count + 1
-        truncated = (self._step_count >= self.horizon).unsqueeze(-1)
-        return TensorDict(
+        step_count = self._step_count + 1
+        self._store(observation, step_count)
+        truncated = step_count >= self.horizon
+        return self._output(
             {
                 "observation": observation,
                 "reward": reward,
                 "done": terminated | truncated,
                 "terminated": terminated,
                 "truncated": truncated,
-            },
-            batch_size=self.batch_size,
-            device=self.device,
+            }
         )
+
+    # -- state and outputs -------------------------------------------------------------------------
+
+    def _store(self, position: torch.Tensor, step_count: torch.Tensor) -> None:
+        # Plain attributes, written through __dict__: EnvBase's and nn.Module's __setattr__ cost
+        # ~15 us each, a tenth of a whole step at small batch sizes. `to` moves them explicitly.
+        self.__dict__["_position"] = position
+        self.__dict__["_step_count"] = step_count
+
+    def _output(self, entries: dict[str, torch.Tensor]) -> TensorDictBase:
+        # Every entry is built here with the env's batch shape and device, so the validation of
+        # the public constructor (~40 us, a third of a step at batch size 1) is skipped.
+        return TensorDict._new_unsafe(entries, batch_size=self.batch_size, device=self.device)
+
+    def to(self, device: torch.device | str) -> PaperEnvBase:
+        env = super().to(device)
+        if "_position" in self.__dict__:
+            self._store(self._position.to(self.device), self._step_count.to(self.device))
+        return env
 
     # -- input checks ------------------------------------------------------------------------------
 

@@ -112,7 +112,7 @@ class SliderEnv(PaperEnvBase):
     def _transition(
         self, position: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        moved = position + 2.0 * action
+        moved = torch.add(position, action, alpha=2.0)
         if self.constrained:
             fell = moved.abs() > SLIDER_TARGET_BOUND + CONSTRAINT_TOLERANCE
         else:

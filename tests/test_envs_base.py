@@ -108,3 +108,24 @@ def test_base_set_state_starts_where_asked(make):
     for _ in range(9):
         td = env.step(td.set("action", torch.zeros(2, env.action_dim)))["next"]
     assert not td["truncated"].any()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_base_cuda_envs_match_cpu_envs(make):
+    """On CUDA (built there or moved with .to) the envs give the CPU trajectories for a seed."""
+    cpu, moved = make(batch_size=(8,), seed=5), make(batch_size=(8,), seed=5)
+    built = make(batch_size=(8,), device="cuda", seed=5)
+    tds = [cpu.reset(), built.reset(), moved.reset()]
+    moved.to("cuda")
+    tds[2] = tds[2].to("cuda")
+    actions = torch.rand(10, 8, cpu.action_dim, generator=torch.Generator().manual_seed(0)) - 0.5
+    for action in actions:
+        outs = [
+            env.step(td.set("action", action.to(td.device)))["next"]
+            for env, td in zip((cpu, built, moved), tds)
+        ]
+        for out in outs[1:]:
+            assert out.device.type == "cuda"
+            torch.testing.assert_close(out["observation"].cpu(), outs[0]["observation"])
+            assert torch.equal(out["done"].cpu(), outs[0]["done"])
+        tds = outs
