@@ -228,8 +228,10 @@ def test_lcbt_memory_follows_visited_pairs_at_env3_size():
         )
     visited = len(lcbt.statistics)
     assert visited <= 3000
-    # Dense statistics would take 59049 cells x nodes x 16 bytes (over 28 MB here).
-    assert lcbt.nbytes() < 64 * visited + 200 * lcbt.num_nodes
+    # Dense statistics would take 59049 cells x nodes x 16 bytes (over 28 MB here); ours cost a few
+    # hundred bytes per visited pair (arrays plus hash maps).
+    dense = 9**5 * lcbt.num_nodes * 16
+    assert lcbt.nbytes() < 300 * visited + 1000 * lcbt.num_nodes < dense / 10
 
 
 @pytest.mark.parametrize(

@@ -31,6 +31,12 @@ class _GrowableTree:
         self.box_high[0] = high
         self.max_depth = 0
         self._levels: list[torch.Tensor] | None = None
+        # Python mirrors of the structure for the scalar (one cell at a time) code path.
+        self.py_left = [-1]
+        self.py_depth = [0]
+        self.py_parent = [-1]
+        self.py_low = [low.tolist()]
+        self.py_high = [high.tolist()]
 
     def _grow(self, needed: int) -> None:
         capacity = self.depth.shape[0]
@@ -66,6 +72,15 @@ class _GrowableTree:
         self.box_high[first, axis] = middle
         self.box_low[first + 1, axis] = middle
         self.left[node] = first
+        self.py_left[node] = first
+        self.py_left += [-1, -1]
+        self.py_depth += [depth + 1, depth + 1]
+        self.py_parent += [node, node]
+        parent_low, parent_high = self.py_low[node], self.py_high[node]
+        left_high, right_low = list(parent_high), list(parent_low)
+        left_high[axis] = right_low[axis] = float(middle)
+        self.py_low += [parent_low, right_low]
+        self.py_high += [left_high, parent_high]
         self.size = first + 2
         self.max_depth = max(self.max_depth, depth + 1)
         self._levels = None
@@ -114,10 +129,10 @@ class CoverTrees:
         return self._trees[step].size
 
     def is_leaf(self, step: int, node: int) -> bool:
-        return bool(self._trees[step].left[node] < 0)
+        return self._trees[step].py_left[node] < 0
 
     def depth_of(self, step: int, node: int) -> int:
-        return int(self._trees[step].depth[node])
+        return self._trees[step].py_depth[node]
 
     def expand(self, step: int, node: int) -> None:
         self._trees[step].expand(node)
@@ -136,6 +151,16 @@ class CoverTrees:
 
     def levels(self, step: int) -> list[torch.Tensor]:
         return self._trees[step].levels()
+
+    def py_boxes(self, step: int, node: int) -> tuple[list[float], list[float]]:
+        """The box of one node as Python lists ``(low, high)``."""
+        tree = self._trees[step]
+        return tree.py_low[node], tree.py_high[node]
+
+    def structure(self, step: int) -> tuple[list[int], list[int], list[int]]:
+        """``(left, depth, parent)`` of tree ``step`` as Python lists (left child id or -1)."""
+        tree = self._trees[step]
+        return tree.py_left, tree.py_depth, tree.py_parent
 
     def node_index(self, step: int) -> torch.Tensor:
         """``(D, I)`` of every node of tree ``step``, in node-id order, shape ``[N, 2]``."""
@@ -179,6 +204,14 @@ class CoverTrees:
             tree.box_high[:size] = state["tree_box_high"][start:stop].to(self.low.dtype)
             tree.size = size
             tree.max_depth = int(tree.depth[:size].max())
+            tree.py_left = tree.left[:size].tolist()
+            tree.py_depth = tree.depth[:size].tolist()
+            tree.py_parent = [-1] * size
+            tree.py_low = tree.box_low[:size].tolist()
+            tree.py_high = tree.box_high[:size].tolist()
+            for parent, child in enumerate(tree.py_left):
+                if child >= 0:
+                    tree.py_parent[child] = tree.py_parent[child + 1] = parent
             trees.append(tree)
             start = stop
         self._trees = trees

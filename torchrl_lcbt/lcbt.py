@@ -15,7 +15,6 @@ from tensordict import TensorDictBase
 from torchrl_lcbt._checks import (
     as_box,
     check_box,
-    no_nan,
     nonnegative_float,
     open_unit,
     positive_float,
@@ -120,6 +119,8 @@ class LCBT:
         self._cache: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None] = [
             None
         ] * self.horizon
+        self._chosen: dict[tuple[int, int], int] = {}
+        self._size_terms: list[float] = []
 
     # ------------------------------------------------------------------ read-only views
     @property
@@ -156,17 +157,25 @@ class LCBT:
         log_term = math.log(2 * self.num_cells * k * self.num_nodes / self.delta)
         return (self.horizon - step) * math.sqrt(log_term)
 
+    def size_term(self, depth: int) -> float:
+        """``nu1 * rho**D``, the node-size term of the bound (computed once per depth)."""
+        while len(self._size_terms) <= depth:
+            self._size_terms.append(self.nu1 * self.rho ** len(self._size_terms))
+        return self._size_terms[depth]
+
     def _compute_bounds(self, step: int, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         size = self.trees.size(step)
         lower = torch.full((cells.shape[0], size), -math.inf, dtype=torch.float64)
         row, node, count, mean = self.statistics.rows(step, cells)
         if row.numel():
             depth = self.trees.depth(step)[node]
+            self.size_term(self.trees.max_depth(step))
+            size = torch.tensor(self._size_terms, dtype=torch.float64)[depth]
             lower[row, node] = (
                 mean
                 - self.confidence_scale(step) / torch.sqrt(2.0 * count.double())
                 - self.lipschitz_state * self.cell_diameter
-                - self.nu1 * self.rho ** depth.double()
+                - size
             )
         upper = lower.clone()
         left = self.trees.left(step)
@@ -206,6 +215,51 @@ class LCBT:
 
     def _invalidate(self) -> None:
         self._cache = [None] * self.horizon
+        self._chosen.clear()
+
+    def _select_one(self, step: int, cell: int) -> int:
+        """WorTraverse for one (step, cell) in plain Python, over the visited nodes and their ancestors.
+
+        Outside that closure every ``B`` is ``-inf`` (no statistics below), so only the closure is
+        evaluated: the cost follows the cell's visited nodes, not the tree size. Same arithmetic, in
+        the same order, as :meth:`_compute_bounds`.
+        """
+        chosen = self._chosen.get((step, cell))
+        if chosen is not None:
+            return chosen
+        left, depth, parent = self.trees.structure(step)
+        entries = self.statistics.cell_entries(step, cell)
+        upper: dict[int, float] = {}
+        if entries:
+            scale = self.confidence_scale(step)
+            state_term = self.lipschitz_state * self.cell_diameter
+            lower = {
+                node: mean
+                - scale / math.sqrt(2.0 * count)
+                - state_term
+                - self.size_term(depth[node])
+                for node, (count, mean) in entries.items()
+            }
+            closure: set[int] = set()
+            for node in entries:
+                while node >= 0 and node not in closure:
+                    closure.add(node)
+                    node = parent[node]
+            for node in sorted(closure, reverse=True):  # children have larger ids than parents
+                child = left[node]
+                own = lower.get(node, -math.inf)
+                if child < 0:
+                    upper[node] = own
+                else:
+                    below = min(upper.get(child, -math.inf), upper.get(child + 1, -math.inf))
+                    upper[node] = max(own, below)
+        node = 0
+        while left[node] >= 0:
+            child = left[node]
+            right_smaller = upper.get(child, -math.inf) > upper.get(child + 1, -math.inf)
+            node = child + 1 if right_smaller else child
+        self._chosen[(step, cell)] = node
+        return node
 
     # ------------------------------------------------------------------ WorTraverse
     def _walk(self, step: int, upper: torch.Tensor) -> torch.Tensor:
@@ -241,6 +295,8 @@ class LCBT:
                 f"step and cell must have the same shape, got {tuple(step.shape)} and "
                 f"{tuple(cell.shape)}"
             )
+        if step.shape[0] <= _SCALAR_QUERIES:
+            return self._select_few(step.tolist(), cell.tolist())
         node = torch.empty_like(step)
         action = torch.empty(step.shape[0], self.dim, dtype=self.low.dtype)
         for tree_step in torch.unique(step).tolist():
@@ -251,6 +307,23 @@ class LCBT:
             node[mask] = chosen
             action[mask] = self._representative(tree_step, chosen)
         return node, action
+
+    def _select_few(self, steps: list[int], cells: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        nodes = [self._select_one(t, m) for t, m in zip(steps, cells)]
+        boxes = [self.trees.py_boxes(t, n) for t, n in zip(steps, nodes)]
+        if self.representative == "center":
+            action = torch.tensor(
+                [[(a + b) / 2 for a, b in zip(low, high)] for low, high in boxes],
+                dtype=torch.float64,
+            )
+        else:
+            low = torch.tensor([box[0] for box in boxes], dtype=torch.float64)
+            high = torch.tensor([box[1] for box in boxes], dtype=torch.float64)
+            noise = torch.rand(low.shape, dtype=low.dtype, generator=self.generator)
+            action = low + (high - low) * noise
+        return torch.tensor(nodes, dtype=torch.long), action.reshape(-1, self.dim).to(
+            self.low.dtype
+        )
 
     def _representative(self, step: int, node: torch.Tensor) -> torch.Tensor:
         low, high = self.trees.boxes(step, node)
@@ -321,8 +394,8 @@ class LCBT:
                 self.statistics.set(step, cell, node, count, mean)
                 # Expansion rule, evaluated with this episode's k and the current node count.
                 depth = self.trees.depth_of(step, node)
-                radius = self.confidence_scale(step) / math.sqrt(2 * count)
-                if self.trees.is_leaf(step, node) and self.nu1 * self.rho**depth >= radius:
+                radius = self.confidence_scale(step) / math.sqrt(2.0 * count)
+                if self.trees.is_leaf(step, node) and self.size_term(depth) >= radius:
                     self.trees.expand(step, node)
             # Correction 1: G and rho_IS advance at every step, attacked or not.
             continuation = rewards[step] + continuation
@@ -343,43 +416,56 @@ class LCBT:
         value = value.long().reshape(-1) if value.ndim == 0 else value.long()
         if value.ndim != 1:
             raise ValueError(f"{name} must have shape [B], got {tuple(value.shape)}")
-        if value.numel() and (value.min() < 0 or value.max() >= bound):
+        if value.numel() <= _SCALAR_QUERIES:
+            bad = any(not 0 <= v < bound for v in value.tolist())
+        else:
+            bad = bool(value.min() < 0) or bool(value.max() >= bound)
+        if bad:
             raise ValueError(f"{name} must lie in [0, {bound}), got values {value.tolist()}")
         return value
 
     def _check_episode(self, cell, node, reward, attacked):
-        cell, node, reward, attacked = (
-            torch.as_tensor(cell),
-            torch.as_tensor(node),
-            torch.as_tensor(reward),
-            torch.as_tensor(attacked),
-        )
-        for name, value in (("cell", cell), ("node", node), ("reward", reward)):
+        columns = {}
+        for name, value in (
+            ("cell", cell),
+            ("node", node),
+            ("reward", reward),
+            ("attacked", attacked),
+        ):
+            value = torch.as_tensor(value)
             if value.ndim != 1:
                 raise ValueError(
-                    f"{name} must be a 1-D tensor in time order, got {tuple(value.shape)}"
+                    f"{name} must be a 1-D tensor in time order, got shape {tuple(value.shape)}"
                 )
-        length = cell.shape[0]
+            columns[name] = value
+        length = columns["cell"].shape[0]
         if not 1 <= length <= self.horizon:
             raise ValueError(
                 f"an episode must have between 1 and horizon={self.horizon} steps, got {length}"
             )
-        for name, value in (("node", node), ("reward", reward), ("attacked", attacked)):
-            if value.shape != cell.shape:
+        for name in ("node", "reward", "attacked"):
+            if columns[name].shape[0] != length:
                 raise ValueError(
-                    f"{name} must have the shape of cell {tuple(cell.shape)}, got {tuple(value.shape)}"
+                    f"{name} must have the shape of cell ({length},), got "
+                    f"{tuple(columns[name].shape)}"
                 )
-        no_nan("reward", reward)
-        attacked = attacked.bool()
-        self._check_long("cell", cell, self.num_cells)
-        for step in attacked.nonzero().squeeze(-1).tolist():
-            selected = int(node[step])
-            if not 0 <= selected < self.trees.size(step):
+        if columns["cell"].is_floating_point() or columns["node"].is_floating_point():
+            raise TypeError("cell and node must be integer tensors")
+        cells = columns["cell"].tolist()
+        nodes = columns["node"].tolist()
+        rewards = columns["reward"].double().tolist()
+        flags = columns["attacked"].bool().tolist()
+        if any(math.isnan(r) for r in rewards):
+            raise ValueError(f"reward contains NaN: {rewards}")
+        if min(cells) < 0 or max(cells) >= self.num_cells:
+            raise ValueError(f"cell must lie in [0, {self.num_cells}), got values {cells}")
+        for step, (selected, hit) in enumerate(zip(nodes, flags)):
+            if hit and not 0 <= selected < self.trees.size(step):
                 raise ValueError(
                     f"node[{step}] = {selected} is not a node of tree {step} "
                     f"(it has {self.trees.size(step)} nodes)"
                 )
-        return cell.tolist(), node.long().tolist(), reward.double().tolist(), attacked.tolist()
+        return cells, nodes, rewards, flags
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -410,3 +496,6 @@ class LCBT:
 
 
 _EPISODE_KEYS = ("cell", "node", "reward", "attacked")
+# Up to this many queries, select() walks each in plain Python (cheaper than the tensor path's fixed
+# cost); larger batches use the vectorised path. Both give the same nodes (tested).
+_SCALAR_QUERIES = 8

@@ -2,12 +2,14 @@
 
 Spec, section "Statistics": counts and running means are kept per cell, as in the paper's definition
 of ``T^h_(D,I)(k)``. A dense ``[num_cells, num_nodes]`` table would not fit Env 3 (``M = 59049``), so
-only the pairs actually visited are stored: per tree, a key array sorted by ``(cell, node)`` with the
-count and mean beside it. Memory is then proportional to the visited pairs, a cell's entries are one
-contiguous slice (``searchsorted``), and a lookup is a binary search.
+only the pairs actually visited are stored: per tree, compact arrays (8 bytes a value) indexed by a
+slot, a hash map from ``(cell, node)`` to the slot, and each cell's list of slots so that the entries
+of a cell are found without scanning the others.
 """
 
 from __future__ import annotations
+
+from array import array
 
 import torch
 
@@ -16,38 +18,23 @@ __all__ = ["SparseStatistics"]
 _NODE_BITS = 32
 
 
-def _key(cell: torch.Tensor | int, node: torch.Tensor | int) -> torch.Tensor | int:
-    return (cell << _NODE_BITS) | node
-
-
 class _TreeStatistics:
     def __init__(self) -> None:
-        self.keys = torch.empty(0, dtype=torch.long)
-        self.count = torch.empty(0, dtype=torch.long)
-        self.mean = torch.empty(0, dtype=torch.float64)
+        self.slot: dict[int, int] = {}
+        self.by_cell: dict[int, list[int]] = {}
+        self.cell = array("q")
+        self.node = array("q")
+        self.count = array("q")
+        self.mean = array("d")
 
-    def find(self, key: int) -> tuple[int, bool]:
-        position = int(torch.searchsorted(self.keys, torch.tensor(key)))
-        found = position < self.keys.shape[0] and int(self.keys[position]) == key
-        return position, found
-
-    def set(self, key: int, count: int, mean: float) -> None:
-        position, found = self.find(key)
-        if found:
-            self.count[position] = count
-            self.mean[position] = mean
-            return
-        self.keys = torch.cat([self.keys[:position], torch.tensor([key]), self.keys[position:]])
-        self.count = torch.cat(
-            [self.count[:position], torch.tensor([count]), self.count[position:]]
-        )
-        self.mean = torch.cat(
-            [
-                self.mean[:position],
-                torch.tensor([mean], dtype=torch.float64),
-                self.mean[position:],
-            ]
-        )
+    def add(self, cell: int, node: int, count: int, mean: float) -> None:
+        slot = len(self.node)
+        self.slot[(cell << _NODE_BITS) | node] = slot
+        self.by_cell.setdefault(cell, []).append(slot)
+        self.cell.append(cell)
+        self.node.append(node)
+        self.count.append(count)
+        self.mean.append(mean)
 
 
 class SparseStatistics:
@@ -61,6 +48,8 @@ class SparseStatistics:
         >>> stats.set(0, cell=3, node=1, count=2, mean=0.5)
         >>> stats.get(0, cell=3, node=1)
         (2, 0.5)
+        >>> stats.cell_entries(0, 3)
+        {1: (2, 0.5)}
         >>> row, node, count, mean = stats.rows(0, torch.tensor([5, 3]))
         >>> row.tolist(), node.tolist(), count.tolist(), mean.tolist()
         ([1], [1], [2], [0.5])
@@ -71,17 +60,31 @@ class SparseStatistics:
         self._trees = [_TreeStatistics() for _ in range(horizon)]
 
     def __len__(self) -> int:
-        return sum(tree.keys.shape[0] for tree in self._trees)
+        return sum(len(tree.node) for tree in self._trees)
 
     def get(self, step: int, cell: int, node: int) -> tuple[int, float]:
         tree = self._trees[step]
-        position, found = tree.find(_key(cell, node))
-        if not found:
+        slot = tree.slot.get((cell << _NODE_BITS) | node)
+        if slot is None:
             return 0, 0.0
-        return int(tree.count[position]), float(tree.mean[position])
+        return tree.count[slot], tree.mean[slot]
 
     def set(self, step: int, cell: int, node: int, count: int, mean: float) -> None:
-        self._trees[step].set(_key(cell, node), count, mean)
+        tree = self._trees[step]
+        slot = tree.slot.get((cell << _NODE_BITS) | node)
+        if slot is None:
+            tree.add(cell, node, count, mean)
+        else:
+            tree.count[slot] = count
+            tree.mean[slot] = mean
+
+    def cell_entries(self, step: int, cell: int) -> dict[int, tuple[int, float]]:
+        """``{node: (count, mean)}`` of tree ``step`` in one cell."""
+        tree = self._trees[step]
+        return {
+            tree.node[slot]: (tree.count[slot], tree.mean[slot])
+            for slot in tree.by_cell.get(cell, ())
+        }
 
     def rows(
         self, step: int, cells: torch.Tensor
@@ -91,28 +94,46 @@ class SparseStatistics:
         Returns ``(row, node, count, mean)``: ``row[j]`` is the position in ``cells`` of entry ``j``.
         """
         tree = self._trees[step]
-        start = torch.searchsorted(tree.keys, cells << _NODE_BITS)
-        stop = torch.searchsorted(tree.keys, (cells + 1) << _NODE_BITS)
-        lengths = stop - start
-        row = torch.repeat_interleave(torch.arange(cells.shape[0]), lengths)
-        first = torch.cumsum(lengths, 0) - lengths
-        position = (
-            torch.arange(row.shape[0]) - first.repeat_interleave(lengths) + start[row]
-            if row.numel()
-            else row
+        rows: list[int] = []
+        slots: list[int] = []
+        for row, cell in enumerate(cells.tolist()):
+            found = tree.by_cell.get(cell, ())
+            slots.extend(found)
+            rows.extend([row] * len(found))
+        if not slots:
+            empty = torch.empty(0, dtype=torch.long)
+            return empty, empty, empty, torch.empty(0, dtype=torch.float64)
+        index = torch.tensor(slots)
+        return (
+            torch.tensor(rows),
+            torch.frombuffer(tree.node, dtype=torch.long)[index],
+            torch.frombuffer(tree.count, dtype=torch.long)[index],
+            torch.frombuffer(tree.mean, dtype=torch.float64)[index],
         )
-        node = tree.keys[position] & ((1 << _NODE_BITS) - 1)
-        return row, node, tree.count[position], tree.mean[position]
 
     def nbytes(self) -> int:
-        return sum(tree.keys.nbytes + tree.count.nbytes + tree.mean.nbytes for tree in self._trees)
+        """Bytes of the arrays and of the hash maps (the dominant Python objects, estimated)."""
+        total = 0
+        for tree in self._trees:
+            entries = len(tree.node)
+            total += 4 * 8 * entries  # cell, node, count, mean arrays
+            total += tree.slot.__sizeof__() + 2 * 32 * entries  # hash map and its int objects
+            total += tree.by_cell.__sizeof__() + sum(
+                slots.__sizeof__() for slots in tree.by_cell.values()
+            )
+        return total
 
     def state_dict(self) -> dict[str, torch.Tensor]:
+        def column(name: str, dtype: torch.dtype) -> torch.Tensor:
+            parts = [torch.tensor(getattr(tree, name), dtype=dtype) for tree in self._trees]
+            return torch.cat(parts)
+
         return {
-            "stats_sizes": torch.tensor([t.keys.shape[0] for t in self._trees], dtype=torch.long),
-            "stats_keys": torch.cat([t.keys for t in self._trees]),
-            "stats_count": torch.cat([t.count for t in self._trees]),
-            "stats_mean": torch.cat([t.mean for t in self._trees]),
+            "stats_sizes": torch.tensor([len(t.node) for t in self._trees], dtype=torch.long),
+            "stats_cell": column("cell", torch.long),
+            "stats_node": column("node", torch.long),
+            "stats_count": column("count", torch.long),
+            "stats_mean": column("mean", torch.float64),
         }
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
@@ -121,14 +142,13 @@ class SparseStatistics:
             raise ValueError(
                 f"state_dict holds statistics for {len(sizes)} steps, expected horizon={self.horizon}"
             )
+        columns = [state[f"stats_{name}"].tolist() for name in ("cell", "node", "count", "mean")]
         trees = []
         start = 0
         for size in sizes:
             tree = _TreeStatistics()
-            stop = start + size
-            tree.keys = state["stats_keys"][start:stop].clone()
-            tree.count = state["stats_count"][start:stop].clone()
-            tree.mean = state["stats_mean"][start:stop].to(torch.float64).clone()
+            for cell, node, count, mean in zip(*(c[start : start + size] for c in columns)):
+                tree.add(cell, node, count, mean)
             trees.append(tree)
-            start = stop
+            start += size
         self._trees = trees
