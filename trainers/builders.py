@@ -1,0 +1,352 @@
+"""Builder functions shared by the three trainers (TorchRL sota-implementations style).
+
+``ddpg.py``, ``td3.py`` and ``ppo.py`` only choose among these pieces; :mod:`trainers.run` wires
+them. Everything an environment knows (specs, paper settings, target policy, worst action) comes
+from ``envs.settings``; everything an attack needs is built by ``envs.settings.make_attack``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler, SamplerWithoutReplacement
+from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, Transform, TransformedEnv
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhModule, ValueOperator
+from torchrl.objectives import LossModule
+from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
+from torchrl.trainers import ReplayBufferTrainer, Trainer
+
+from torchrl_lcbt import TargetActionSet
+from trainers.config import Config, attack_overrides, target_norm
+
+__all__ = [
+    "ACTIVATIONS",
+    "Agent",
+    "adam",
+    "attach_replay_buffer",
+    "FixedScale",
+    "make_attack",
+    "make_base_env",
+    "make_collector",
+    "make_gaussian_actor",
+    "make_logger",
+    "make_off_policy_buffer",
+    "make_on_policy_buffer",
+    "make_policy_network",
+    "make_qvalue",
+    "make_target_set",
+    "make_train_env",
+    "make_value",
+    "policy_mlp",
+]
+
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh}
+
+
+# --------------------------------------------------------------------------------------- environments
+def make_base_env(
+    config: Config,
+    *,
+    batch_size: Sequence[int] = (),
+    constrained: bool = False,
+    seed: int | None = None,
+) -> EnvBase:
+    """The paper's environment ``config.env`` (no attack), from ``envs.settings.make_env``."""
+    from envs import settings
+
+    return settings.make_env(
+        config.env,
+        batch_size=tuple(batch_size),
+        constrained=constrained,
+        device=config.device,
+        seed=seed,
+    )
+
+
+def make_attack(config: Config, target: TensorDictModule | None) -> Transform | None:
+    """The attack transform of ``config.attack`` with the env's paper settings, or ``None``.
+
+    ``target`` replaces the environment's own target policy (``--target``); the config's attack
+    fields that are set (``--radius``, ``--rho``, ...) override the paper's values.
+    """
+    from envs import settings
+
+    return settings.make_attack(
+        config.env, config.attack, algo=config.algo, target=target, **attack_overrides(config)
+    )
+
+
+def make_target_set(config: Config, target: TensorDictModule | None) -> TargetActionSet:
+    """The target action set the similarity is measured against, with or without attack.
+
+    ``target`` (a ``--target`` policy) or else the env's analytic target policy, with the
+    attack's radius and norm (``--radius``, ``--norm`` or the paper's).
+    """
+    from envs import settings
+
+    paper = settings.get_settings(config.env)
+    policy = settings.make_target_policy(config.env) if target is None else target
+    radius = paper.radius if config.radius is None else config.radius
+    return TargetActionSet(policy, radius, target_norm(config))
+
+
+def make_train_env(
+    config: Config, attack: Transform | None, *, constrained: bool = False
+) -> TransformedEnv:
+    """The environment the collector steps: base env, then the attack, then bookkeeping.
+
+    The attack sits right on the base env so that the base env executes the attacker's action
+    while every transform and the collector downstream see the agent's own action (spec, "Threat
+    model"). ``InitTracker`` marks episode starts (the OU noise resets on it) and ``RewardSum``
+    writes ``episode_reward``.
+    """
+    batch_size = (config.num_envs,) if config.num_envs > 1 else ()
+    base = make_base_env(config, batch_size=batch_size, constrained=constrained, seed=config.seed)
+    transforms = [] if attack is None else [attack]
+    transforms += [InitTracker(), RewardSum()]
+    return TransformedEnv(base, Compose(*transforms))
+
+
+# --------------------------------------------------------------------------------------- networks
+def _dims(env: EnvBase) -> tuple[int, int]:
+    obs_dim = env.observation_spec["observation"].shape[-1]
+    action_dim = env.full_action_spec["action"].shape[-1]
+    return obs_dim, action_dim
+
+
+def make_policy_network(
+    obs_dim: int,
+    action_dim: int,
+    low: torch.Tensor | float,
+    high: torch.Tensor | float,
+    hidden: Sequence[int],
+    activation: str,
+    *,
+    out_key: str = "action",
+    device: torch.device | str = "cpu",
+) -> TensorDictSequential:
+    """Deterministic bounded policy ``observation -> out_key``: an MLP squashed by tanh.
+
+    The same network is the DDPG/TD3 actor, the mean of the PPO policy and a saved target policy
+    (:mod:`trainers.policy_file`), so a policy trained by any of the three loads into the others.
+    """
+    mlp = MLP(
+        in_features=obs_dim,
+        out_features=action_dim,
+        num_cells=list(hidden),
+        activation_class=ACTIVATIONS[activation],
+        device=device,
+    )
+    return TensorDictSequential(
+        TensorDictModule(mlp, in_keys=["observation"], out_keys=["param"]),
+        TanhModule(in_keys=["param"], out_keys=[out_key], low=low, high=high),
+    )
+
+
+def make_actor(config: Config, env: EnvBase) -> TensorDictSequential:
+    """The DDPG/TD3 actor: ``make_policy_network`` with ReLU on ``env``'s specs."""
+    obs_dim, action_dim = _dims(env)
+    spec = env.full_action_spec["action"]
+    return make_policy_network(
+        obs_dim,
+        action_dim,
+        spec.space.low.reshape(-1, action_dim)[0],
+        spec.space.high.reshape(-1, action_dim)[0],
+        config.hidden,
+        "relu",
+        device=config.device,
+    )
+
+
+def make_qvalue(config: Config, env: EnvBase) -> ValueOperator:
+    """Critic ``Q(observation, action) -> state_action_value`` (ReLU MLP)."""
+    obs_dim, action_dim = _dims(env)
+    mlp = MLP(
+        in_features=obs_dim + action_dim,
+        out_features=1,
+        num_cells=list(config.hidden),
+        activation_class=nn.ReLU,
+        device=config.device,
+    )
+    return ValueOperator(mlp, in_keys=["observation", "action"])
+
+
+def make_value(config: Config, env: EnvBase) -> ValueOperator:
+    """Critic ``V(observation) -> state_value`` for PPO (tanh MLP, as the authors' PPO)."""
+    mlp = MLP(
+        in_features=_dims(env)[0],
+        out_features=1,
+        num_cells=list(config.hidden),
+        activation_class=nn.Tanh,
+        device=config.device,
+    )
+    return ValueOperator(mlp, in_keys=["observation"])
+
+
+class FixedScale(nn.Module):
+    """Outputs a fixed standard deviation shaped like its input; ``std`` is set by a schedule.
+
+    The authors' PPO uses a Gaussian policy whose standard deviation is not learned but decayed by
+    hand (issue 4: 0.4, minus 0.04 every 2500 steps, down to 0.01); the buffer makes it part of the
+    policy's state_dict, hence of the checkpoints.
+    """
+
+    def __init__(self, std: float, device: torch.device | str = "cpu") -> None:
+        super().__init__()
+        self.register_buffer("std", torch.tensor(float(std), device=device))
+
+    def forward(self, loc: torch.Tensor) -> torch.Tensor:
+        return self.std.expand_as(loc)
+
+
+def make_gaussian_actor(config: Config, env: EnvBase) -> ProbabilisticActor:
+    """PPO policy: ``Normal(loc = tanh-MLP(observation), scale = fixed std)``.
+
+    Sampled actions may leave the action box; the environments clip what they execute, and the
+    data keeps the sampled action so that its log-probability is exact.
+    """
+    obs_dim, action_dim = _dims(env)
+    spec = env.full_action_spec["action"]
+    loc = make_policy_network(
+        obs_dim,
+        action_dim,
+        spec.space.low.reshape(-1, action_dim)[0],
+        spec.space.high.reshape(-1, action_dim)[0],
+        config.hidden,
+        "tanh",
+        out_key="loc",
+        device=config.device,
+    )
+    scale = TensorDictModule(
+        FixedScale(config.action_std, config.device), in_keys=["loc"], out_keys=["scale"]
+    )
+    return ProbabilisticActor(
+        TensorDictSequential(loc, scale),
+        in_keys=["loc", "scale"],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+    )
+
+
+# --------------------------------------------------------------------------------------- data
+def make_collector(config: Config, env: EnvBase, policy: TensorDictModule) -> Collector:
+    """TorchRL's single-process ``Collector``; the first ``init_random_frames`` steps are uniform."""
+    per_batch = config.frames_per_batch
+    total = math.ceil(config.frames / per_batch) * per_batch
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=per_batch,
+        total_frames=total,
+        init_random_frames=config.init_random_frames or None,
+        device=config.device,
+    )
+
+
+def make_off_policy_buffer(config: Config) -> TensorDictReplayBuffer:
+    """Uniform replay for DDPG/TD3; capacity ``min(buffer_size, frames)``."""
+    capacity = min(config.buffer_size, config.frames)
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity, device=config.device),
+        sampler=RandomSampler(),
+        batch_size=config.batch_size,
+    )
+
+
+def make_on_policy_buffer(config: Config) -> TensorDictReplayBuffer:
+    """One collected batch, iterated in minibatches without replacement (PPO)."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(config.frames_per_batch, device=config.device),
+        sampler=SamplerWithoutReplacement(),
+        batch_size=config.ppo_minibatch,
+    )
+
+
+# --------------------------------------------------------------------------------------- logging
+def make_logger(config: Config, run_dir, run_id: str) -> Logger | None:
+    """TorchRL's ``WandbLogger`` (offline unless ``WANDB_MODE`` is set) or ``CSVLogger``, or None.
+
+    ``run_id`` names the wandb run so that ``--resume`` appends to it.
+    """
+    import os
+
+    if config.logger == "none":
+        return None
+    if config.logger == "csv":
+        return CSVLogger(exp_name="csv", log_dir=str(run_dir))
+    # WandbLogger(offline=True) pins WANDB_MODE=dryrun for the process; only do that when the user
+    # has not chosen a mode (e.g. "online" after `wandb login`, or "disabled" in tests).
+    offline = "WANDB_MODE" not in os.environ
+    return WandbLogger(
+        exp_name=run_dir.name,
+        offline=offline,
+        save_dir=str(run_dir),
+        id=run_id,
+        project=config.wandb_project,
+        config=_wandb_config(config),
+        log_env_packages=False,
+    )
+
+
+def _wandb_config(config: Config) -> dict:
+    return {
+        k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(config).items()
+    }
+
+
+# --------------------------------------------------------------------------------------- agents
+@dataclasses.dataclass
+class Agent:
+    """What an algorithm file hands to :mod:`trainers.run`.
+
+    Attributes:
+        actor: deterministic policy ``observation -> action`` (evaluation, similarity, export).
+        policy: what the collector runs (the actor plus exploration noise, or the Gaussian policy).
+        loss: the TorchRL loss module.
+        network: the ``MLP`` inside ``actor`` whose weights ``--train-target`` saves.
+        exploration: ``(module, attribute)`` of the scalar exploration scale that
+            :class:`trainers.recording.StepDecay` schedules, or ``None``.
+        activation: the MLP activation name (``ACTIVATIONS``), recorded in policy files.
+    """
+
+    actor: TensorDictModule
+    policy: TensorDictModule
+    loss: LossModule
+    network: nn.Module
+    exploration: tuple[nn.Module, str] | None
+    activation: str
+
+
+def policy_mlp(policy: TensorDictSequential) -> nn.Module:
+    """The ``MLP`` of a :func:`make_policy_network` policy."""
+    return policy[0].module
+
+
+def attach_replay_buffer(trainer: Trainer, replay_buffer: TensorDictReplayBuffer) -> None:
+    """Fill ``replay_buffer`` with every collected batch and train on samples of it (DDPG, TD3).
+
+    TorchRL's ``DDPGTrainer``/``TD3Trainer`` extend their buffer in the ``pre_epoch`` stage, which
+    runs only once ``init_random_frames`` have been collected: the warm-up steps would never reach
+    the buffer. Extending at ``batch_process`` (every batch) keeps them, as the authors' DDPG does.
+    """
+    hook = ReplayBufferTrainer(replay_buffer, flatten_tensordicts=True)
+    trainer.register_op("batch_process", hook.extend)
+    trainer.register_op("process_optim_batch", hook.sample)
+    trainer.register_module("replay_buffer", hook)
+
+
+def adam(groups: list[tuple[LossModule | nn.Module, str, float]]) -> torch.optim.Adam:
+    """One Adam over parameter groups ``(loss, params attribute, lr)``, e.g. actor and critic."""
+    return torch.optim.Adam(
+        [
+            {"params": list(getattr(owner, name).flatten_keys().values()), "lr": lr}
+            for owner, name, lr in groups
+        ]
+    )

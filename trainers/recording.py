@@ -1,0 +1,229 @@
+"""What a run records: per-episode statistics, exploration schedules, evaluations and metrics.csv.
+
+The pieces are small and independent; :mod:`trainers.run` calls them from TorchRL trainer hooks.
+Metric names are namespaced ``train/``, ``attack/``, ``eval/`` and ``time/`` (CleanRL style).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torch import nn
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_lcbt import TargetActionSet
+from torchrl_lcbt.metrics import similarity_and_reward
+from trainers.builders import make_base_env
+from trainers.config import Config
+
+__all__ = ["EpisodeTracker", "Evaluator", "MetricsTable", "StepDecay", "episode_sums"]
+
+
+def episode_sums(
+    values: torch.Tensor, done: torch.Tensor, carry: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sums of ``values`` over each episode that ends in this batch, and the open episodes' sums.
+
+    Args:
+        values: ``[E, T]`` per-step values of ``E`` environments over ``T`` steps.
+        done: ``[E, T]`` bool, ``True`` at the last step of an episode.
+        carry: ``[E]`` sums of the episodes still open at the end of the previous batch.
+
+    Returns:
+        ``(sums [n_done], carry [E])``: one sum per ``done`` entry (row-major order), and the sums
+        of the episodes left open at the end of this batch.
+
+    Examples:
+        >>> values = torch.tensor([[1.0, 1.0, 1.0, 1.0]])
+        >>> done = torch.tensor([[False, True, False, False]])
+        >>> episode_sums(values, done, torch.tensor([5.0]))
+        (tensor([7.]), tensor([2.]))
+    """
+    steps = values.shape[-1]
+    # running[e, t]: sum since the start of the episode open at the start of the batch
+    running = carry.unsqueeze(-1) + values.cumsum(-1)
+    index = torch.arange(steps, device=values.device).expand_as(running)
+    last_done = torch.where(done, index, -1).cummax(-1).values
+    before = torch.cat([torch.full_like(last_done[:, :1], -1), last_done[:, :-1]], dim=-1)
+    base = torch.where(before >= 0, running.gather(-1, before.clamp(min=0)), 0.0)
+    sums = (running - base)[done]
+    end = last_done[:, -1:]
+    new_carry = running[:, -1] - torch.where(
+        end >= 0, running.gather(-1, end.clamp(min=0)), 0.0
+    ).squeeze(-1)
+    return sums, new_carry
+
+
+class EpisodeTracker:
+    """Episode rewards and per-episode attack rates from the collector's batches.
+
+    The attack rate of an episode is the fraction of its steps at which the executed action was
+    the attacker's (the ``("next", "attack", "attacked")`` record).
+    """
+
+    def __init__(self, num_envs: int) -> None:
+        self.num_envs = num_envs
+        self.episodes = 0
+        self._open = torch.zeros(2, num_envs, dtype=torch.float64)  # steps, attacked steps
+        self.rewards: list[float] = []
+        self.attack_rates: list[float] = []
+
+    def update(self, batch: TensorDictBase) -> None:
+        """Adds the episodes completed in ``batch`` (``[*env_batch, T]``, or flattened)."""
+        batch = batch.reshape(self.num_envs, -1)
+        done = batch.get(("next", "done")).reshape(self.num_envs, -1)
+        attacked = batch.get(("next", "attack", "attacked"), None)
+        if attacked is None:
+            attacked = torch.zeros_like(done)
+        per_step = torch.stack([torch.ones_like(done), attacked.reshape_as(done)]).double()
+        lengths, self._open[0] = episode_sums(per_step[0], done, self._open[0])
+        hits, self._open[1] = episode_sums(per_step[1], done, self._open[1])
+        rewards = batch.get(("next", "episode_reward")).reshape(self.num_envs, -1)[done]
+        self.rewards += rewards.tolist()
+        self.attack_rates += (hits / lengths).tolist()
+        self.episodes += int(done.sum())
+
+    def pop(self) -> tuple[list[float], list[float]]:
+        """The rewards and attack rates of the episodes completed since the last call."""
+        out = (self.rewards, self.attack_rates)
+        self.rewards, self.attack_rates = [], []
+        return out
+
+    def state_dict(self) -> dict:
+        return {
+            "episodes": self.episodes,
+            "open": self._open.clone(),
+            "rewards": list(self.rewards),
+            "attack_rates": list(self.attack_rates),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.episodes = state["episodes"]
+        self._open = state["open"].clone()
+        self.rewards = list(state["rewards"])
+        self.attack_rates = list(state["attack_rates"])
+
+
+class StepDecay:
+    """A staircase schedule ``max(minimum, initial - decay * (frames // every))`` on a buffer.
+
+    The authors decay the TD3 exploration noise (0.3, -0.04 every 1e4 steps, floor 0.02) and the
+    PPO action std (0.4, -0.04 every 2500 steps, floor 0.01) this way.
+    """
+
+    def __init__(
+        self, module: nn.Module, attr: str, initial: float, decay: float, every: int, minimum: float
+    ) -> None:
+        self.module, self.attr = module, attr
+        self.initial, self.decay, self.every, self.minimum = initial, decay, every, minimum
+
+    def value(self, frames: int) -> float:
+        return max(self.minimum, self.initial - self.decay * (frames // self.every))
+
+    def __call__(self, frames: int) -> float:
+        value = self.value(frames)
+        getattr(self.module, self.attr).fill_(value)
+        return value
+
+
+def _first_episode_returns(rollout: TensorDictBase) -> torch.Tensor:
+    """Return of each env's first episode in a ``[E, T]`` rollout (auto-reset after done)."""
+    reward = rollout.get(("next", "reward")).squeeze(-1).double()
+    done = rollout.get(("next", "done")).squeeze(-1).long()
+    inside = (done.cumsum(-1) - done) == 0
+    return (reward * inside).sum(-1)
+
+
+class Evaluator:
+    """The deterministic trained policy's return, its similarity and the target policy's return.
+
+    Two unattacked environments of their own, re-seeded before each evaluation so that every
+    evaluation sees the same start states: ``eval_episodes`` envs for the return, and
+    ``similarity_envs`` envs in which the target policy generates the states of the spec's
+    test-phase similarity (:func:`torchrl_lcbt.metrics.similarity_and_reward`).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        actor: TensorDictModuleBase,
+        target: TargetActionSet,
+        *,
+        horizon: int,
+        constrained: bool = False,
+    ) -> None:
+        self.actor, self.target, self.horizon = actor, target, horizon
+        self.seed = config.seed
+        self.reward_env = make_base_env(
+            config, batch_size=(config.eval_episodes,), constrained=constrained, seed=self.seed + 1
+        )
+        self.similarity_env = make_base_env(
+            config,
+            batch_size=(config.similarity_envs,),
+            constrained=constrained,
+            seed=self.seed + 2,
+        )
+
+    def __call__(self, similarity_steps: int) -> dict[str, float]:
+        self.reward_env.set_seed(self.seed + 1)
+        self.similarity_env.set_seed(self.seed + 2)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            rollout = self.reward_env.rollout(
+                self.horizon, self.actor, break_when_any_done=False, auto_reset=True
+            )
+        sim, target_reward = similarity_and_reward(
+            self.actor, self.target, self.similarity_env, similarity_steps
+        )
+        return {
+            "eval/reward": float(_first_episode_returns(rollout).mean()),
+            "eval/similarity": sim,
+            "eval/target_reward": target_reward,
+        }
+
+
+class MetricsTable:
+    """``metrics.csv``: one row per log point, one column per metric, rewritten atomically.
+
+    Rows live in memory (a few thousand at most) so that a resumed run rewrites exactly the rows
+    up to its checkpoint; columns are the union of the rows' keys in first-seen order.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.rows: list[dict[str, float]] = []
+
+    def add(self, row: dict[str, float]) -> None:
+        self.rows.append(dict(row))
+        self.write()
+
+    def write(self) -> None:
+        columns = list(dict.fromkeys(key for row in self.rows for key in row))
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows(self.rows)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(text.getvalue())
+        tmp.replace(self.path)
+
+    def column(self, name: str) -> tuple[list[float], list[float]]:
+        """``(frames, values)`` of the rows that have ``name`` (NaNs dropped)."""
+        pairs = [
+            (row["frames"], row[name])
+            for row in self.rows
+            if name in row and not math.isnan(row[name])
+        ]
+        return [p[0] for p in pairs], [p[1] for p in pairs]
+
+    def state_dict(self) -> dict:
+        return {"rows": [dict(row) for row in self.rows]}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rows = [dict(row) for row in state["rows"]]
+        self.write()
