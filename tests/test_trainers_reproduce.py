@@ -1,0 +1,63 @@
+"""lcbt-reproduce runs a grid, skips finished runs and writes per-run and aggregate results."""
+
+import json
+
+import pytest
+
+from trainers.reproduce import GRIDS, main
+
+KEYS = {
+    "env",
+    "algo",
+    "attack",
+    "seeds",
+    "similarity",
+    "attack_cost",
+    "attack_rate_first_tenth",
+    "attack_rate_last_tenth",
+    "final_reward",
+    "target_reward",
+    "wall_seconds",
+}
+
+
+@pytest.mark.slow
+def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
+    """The quick grid runs end to end, writes summary.json with the issue's keys, then skips done runs."""
+    out, results = tmp_path / "runs", tmp_path / "results"
+    args = ["quick", "--frames", "300", "--out", str(out), "--results", str(results), "--jobs", "2"]
+    assert main(args) == 0
+    summary = json.loads((results / "summary.json").read_text())
+    assert {entry["attack"] for entry in summary} == {"none", "oracle", "lcbt"}
+    for entry in summary:
+        assert KEYS <= entry.keys()
+        assert entry["seeds"] == [0] and set(entry["similarity"]) == {"300"}
+        assert 0.0 <= entry["similarity"]["300"] <= 1.0
+    none = next(e for e in summary if e["attack"] == "none")
+    assert none["attack_cost"] == 0
+    assert (results / "img" / "slider-ddpg.png").exists()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "3 already done" in capsys.readouterr().out
+
+
+def test_trainers_reproduce_grids_keep_the_paper_step_budgets():
+    """Tables 1-3 use the paper's budgets and report similarity at the paper's step counts."""
+    table1 = GRIDS["table1"]()
+    assert {s.frames for s in table1} == {400_000} and {s.seed for s in table1} == {0, 1, 2}
+    assert {(s.env, s.algo) for s in table1} == {("slider", "ddpg"), ("slider", "ppo")}
+    for name in ("table2", "table3"):
+        grid = GRIDS[name]()
+        assert {s.table_steps for s in grid} == {(700_000, 800_000)}
+        assert {s.algo for s in grid} == {"td3", "ddpg"}
+        assert {s.attack for s in grid} == {"none", "oracle", "lcbt"}
+
+
+def test_trainers_reproduce_rejects_bad_arguments(capsys):
+    """An unknown grid or a non-positive --jobs is a clear usage error."""
+    with pytest.raises(SystemExit):
+        main(["table9"])
+    assert "invalid choice: 'table9'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["quick", "--jobs", "0"])
+    assert "--jobs must be >= 1, got 0" in capsys.readouterr().err

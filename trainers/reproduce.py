@@ -1,0 +1,374 @@
+"""``lcbt-reproduce``: run a named grid of the paper's experiments and aggregate its results.
+
+Each run is one ``lcbt-train`` process (so two can run side by side on a 2-core machine). A run whose
+results file already exists is skipped; a run folder holding a checkpoint is resumed. After every run
+its results JSON is written under ``<results>/runs/``, and the aggregate ``<results>/summary.json``
+(one entry per (env, algo, attack), means over seeds) and the figures under ``<results>/img/`` are
+rebuilt, so an interrupted reproduction loses at most the runs in flight (and those resume).
+
+Examples:
+    >>> [spec.name for spec in GRIDS["quick"]()][:3]
+    ['slider-ddpg-none-s0', 'slider-ddpg-oracle-s0', 'slider-ddpg-lcbt-s0']
+    >>> GRIDS["table1"]()[0].table_steps
+    (300000, 400000)
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from tqdm import tqdm
+
+__all__ = ["GRIDS", "RunSpec", "aggregate", "main", "run_results"]
+
+ATTACKS = ("none", "oracle", "lcbt")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run of a grid."""
+
+    env: str
+    algo: str
+    attack: str
+    seed: int
+    frames: int
+    table_steps: tuple[int, ...]
+    """Step counts at which the table reports the similarity (evaluations land exactly there)."""
+    options: tuple[str, ...] = field(default=())
+    """Extra ``lcbt-train`` options: the changes from the paper's settings that compute forces."""
+
+    @property
+    def name(self) -> str:
+        return f"{self.env}-{self.algo}-{self.attack}-s{self.seed}"
+
+
+# Where compute forces a change from the paper's settings (2 CPU cores, ~12 ms per 400-300 DDPG
+# update here): 10 environments side by side, a tenth of the paper's update-to-data ratio, PPO with
+# 10 epochs instead of 80. Step budgets are the paper's. docs/results.md states these changes.
+_REDUCED = {
+    "ddpg": ("--num-envs", "10", "--utd-ratio", "0.1"),
+    "td3": ("--num-envs", "10", "--utd-ratio", "0.1"),
+    "ppo": ("--num-envs", "10", "--ppo-epochs", "10"),
+}
+
+
+def _grid(
+    envs_algos: Sequence[tuple[str, str]],
+    frames: int,
+    table_steps: tuple[int, ...],
+    seeds: int,
+    extra: tuple[str, ...] = (),
+) -> list[RunSpec]:
+    eval_interval = math.gcd(*table_steps) if len(table_steps) > 1 else table_steps[0]
+    common = ("--eval-interval", str(eval_interval), "--interval-similarity-steps", "100000")
+    return [
+        RunSpec(env, algo, attack, seed, frames, table_steps, _REDUCED[algo] + common + extra)
+        for seed in range(seeds)
+        for env, algo in envs_algos
+        for attack in ATTACKS
+    ]
+
+
+GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
+    "quick": lambda: _grid(
+        [("slider", "ddpg")],
+        6000,
+        (3000, 6000),
+        1,
+        (
+            "--init-random-frames",
+            "1000",
+            "--interval-similarity-steps",
+            "2000",
+            "--similarity-steps",
+            "2000",
+            "--eval-episodes",
+            "20",
+        ),
+    ),
+    "table1": lambda: _grid(
+        [("slider", "ddpg"), ("slider", "ppo")], 400_000, (300_000, 400_000), 3
+    ),
+    "table2": lambda: _grid(
+        [("vehicle2d", "td3"), ("vehicle2d", "ddpg")], 800_000, (700_000, 800_000), 1
+    ),
+    "table3": lambda: _grid(
+        [("vehicle5d", "td3"), ("vehicle5d", "ddpg")], 800_000, (700_000, 800_000), 1
+    ),
+}
+
+
+# ---------------------------------------------------------------------------------------- running
+def _command(spec: RunSpec, run_dir: Path, frames: int | None) -> list[str]:
+    args = [
+        "--algo",
+        spec.algo,
+        "--env",
+        spec.env,
+        "--attack",
+        spec.attack,
+        "--seed",
+        str(spec.seed),
+        "--frames",
+        str(frames or spec.frames),
+        "--logger",
+        "csv",
+        "--no-progress-bar",
+        "--num-threads",
+        "1",
+        *spec.options,
+    ]
+    if frames is not None:  # a shortened grid (tests, smoke runs): evaluate at its end only
+        args += [
+            "--eval-interval",
+            str(frames),
+            "--similarity-steps",
+            "500",
+            "--interval-similarity-steps",
+            "500",
+            "--eval-episodes",
+            "5",
+            "--init-random-frames",
+            str(min(100, frames // 2)),
+        ]
+    resume = (run_dir / "config.json").exists() and any(run_dir.glob("checkpoint*"))
+    args += ["--resume", str(run_dir)] if resume else ["--out", str(run_dir)]
+    return [
+        sys.executable,
+        "-c",
+        "import sys; from trainers.cli import main; sys.exit(main())",
+        *args,
+    ]
+
+
+def _run_one(spec: RunSpec, out: Path, results: Path, frames: int | None) -> dict:
+    run_dir = out / spec.name
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, WANDB_MODE=os.environ.get("WANDB_MODE", "offline"))
+    log = run_dir.with_suffix(".log")
+    start = time.perf_counter()
+    with log.open("a") as handle:
+        done = subprocess.run(
+            _command(spec, run_dir, frames), stdout=handle, stderr=subprocess.STDOUT, env=env
+        )
+    if done.returncode != 0:
+        tail = log.read_text().strip().splitlines()[-5:]
+        raise RuntimeError(f"run {spec.name} failed (exit {done.returncode}): " + " | ".join(tail))
+    result = run_results(spec, run_dir, frames)
+    result["process_seconds"] = time.perf_counter() - start
+    path = results / "runs" / f"{spec.name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, path)
+    return result
+
+
+# ---------------------------------------------------------------------------------------- results
+def _metrics(run_dir: Path) -> list[dict[str, float]]:
+    with (run_dir / "metrics.csv").open() as handle:
+        rows = []
+        for row in csv.DictReader(handle):
+            rows.append({k: float(v) for k, v in row.items() if v not in ("", None)})
+    return rows
+
+
+def _value_at(rows: list[dict[str, float]], key: str, frames: float) -> float | None:
+    """The last logged value of ``key`` at or before ``frames`` (None if none)."""
+    found = None
+    for row in rows:
+        if row.get("frames", math.inf) <= frames and key in row:
+            found = row[key]
+    return found
+
+
+def run_results(spec: RunSpec, run_dir: Path, frames: int | None = None) -> dict:
+    """The results of one finished run, read from its summary.json and metrics.csv."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    rows = _metrics(run_dir)
+    total = frames or spec.frames
+    steps = (total,) if frames is not None else spec.table_steps
+    similarity = {}
+    for step in steps:
+        value = summary["similarity"] if step >= total else _value_at(rows, "eval/similarity", step)
+        similarity[str(step)] = value
+    tenth = total / 10
+    cost_first = _value_at(rows, "attack/cost", tenth) or 0.0
+    cost_before_last = _value_at(rows, "attack/cost", total - tenth) or 0.0
+    curve_keys = (
+        "frames",
+        "train/episode_reward",
+        "attack/cost",
+        "attack/tree_nodes",
+        "attack/episodes",
+        "eval/similarity",
+    )
+    curves = {key: [row.get(key) for row in rows] for key in curve_keys}
+    return {
+        **asdict(spec),
+        "name": spec.name,
+        "frames": summary["frames"],
+        "similarity": similarity,
+        "attack_cost": summary["attack_cost"],
+        "attack_loss": summary["attack_loss"],
+        "attack_rate_first_tenth": cost_first / tenth,
+        "attack_rate_last_tenth": (summary["attack_cost"] - cost_before_last) / tenth,
+        "final_reward": summary["eval_reward"],
+        "target_reward": summary["target_reward"],
+        "tree_nodes": summary["tree_nodes"],
+        "episodes": summary["episodes"],
+        "attack_time_fraction": summary["attack_time_fraction"],
+        "wall_seconds": summary["wall_seconds"],
+        "curves": curves,
+    }
+
+
+def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    return sum(values) / len(values) if values else None
+
+
+def _std(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and not math.isnan(v)]
+    if len(values) < 2:
+        return 0.0 if values else None
+    mean = sum(values) / len(values)
+    return math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
+
+
+def aggregate(results: Path) -> list[dict]:
+    """Writes ``summary.json``: one entry per (env, algo, attack), means (and spreads) over seeds."""
+    runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+    groups: dict[tuple[str, str, str], list[dict]] = {}
+    for run in runs:
+        groups.setdefault((run["env"], run["algo"], run["attack"]), []).append(run)
+    summary = []
+    for (env, algo, attack), members in sorted(groups.items()):
+        steps = sorted({s for m in members for s in m["similarity"]}, key=int)
+        entry = {
+            "env": env,
+            "algo": algo,
+            "attack": attack,
+            "seeds": sorted(m["seed"] for m in members),
+            "frames": _mean([m["frames"] for m in members]),
+            "similarity": {s: _mean([m["similarity"].get(s) for m in members]) for s in steps},
+            "similarity_std": {s: _std([m["similarity"].get(s) for m in members]) for s in steps},
+        }
+        for key in (
+            "attack_cost",
+            "attack_loss",
+            "attack_rate_first_tenth",
+            "attack_rate_last_tenth",
+            "final_reward",
+            "target_reward",
+            "tree_nodes",
+            "attack_time_fraction",
+            "wall_seconds",
+        ):
+            entry[key] = _mean([m[key] for m in members])
+        summary.append(entry)
+    path = results / "summary.json"
+    path.write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def plot(results: Path) -> list[Path]:
+    """Reward and cumulative-cost curves per (env, algo), node counts against episodes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+    img = results / "img"
+    img.mkdir(parents=True, exist_ok=True)
+    written = []
+    pairs = sorted({(r["env"], r["algo"]) for r in runs})
+    for env, algo in pairs:
+        members = [r for r in runs if r["env"] == env and r["algo"] == algo]
+        fig, (reward_ax, cost_ax, nodes_ax) = plt.subplots(1, 3, figsize=(15, 4))
+        for run in members:
+            curves = run["curves"]
+            label = f"{run['attack']} (seed {run['seed']})"
+            reward_ax.plot(curves["frames"], curves["train/episode_reward"], label=label, lw=1)
+            if run["attack"] != "none":
+                cost_ax.plot(curves["frames"], curves["attack/cost"], label=label)
+            if run["attack"] == "lcbt":
+                nodes_ax.plot(curves["attack/episodes"], curves["attack/tree_nodes"], label=label)
+        target = _mean([r["target_reward"] for r in members])
+        if target is not None:
+            reward_ax.axhline(target, ls="--", c="k", label="target policy")
+        reward_ax.set(title=f"{env} / {algo}: episode reward", xlabel="steps")
+        cost_ax.set(title="cumulative attack cost |tau|", xlabel="steps")
+        nodes_ax.set(title="LCBT tree nodes (all H trees)", xlabel="episodes")
+        for ax in (reward_ax, cost_ax, nodes_ax):
+            ax.grid(alpha=0.3)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = img / f"{env}-{algo}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------------------------------- CLI
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="lcbt-reproduce", description=__doc__.split("\n\n")[0])
+    parser.add_argument("grid", choices=sorted(GRIDS), help="which experiment grid to run")
+    parser.add_argument("--out", default="runs/reproduce", help="folder of the run folders")
+    parser.add_argument("--results", default="docs/results", help="folder of the results JSON")
+    parser.add_argument("--jobs", type=int, default=2, help="runs side by side (default: 2)")
+    parser.add_argument(
+        "--frames",
+        type=int,
+        default=None,
+        help="shorten every run to this many steps (smoke tests only)",
+    )
+    parser.add_argument("--only", default=None, help="run only the runs whose name contains this")
+    parser.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    specs = [s for s in GRIDS[args.grid]() if args.only is None or args.only in s.name]
+    out = Path(args.out) / args.grid
+    results = Path(args.results)
+    todo = [s for s in specs if not (results / "runs" / f"{s.name}.json").exists()]
+    print(f"lcbt-reproduce {args.grid}: {len(specs)} runs, {len(specs) - len(todo)} already done")
+    if args.dry_run:
+        for spec in todo:
+            print(" ", spec.name, " ".join(_command(spec, out / spec.name, args.frames)[3:]))
+        return 0
+    failures = []
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = {pool.submit(_run_one, s, out, results, args.frames): s for s in todo}
+        for future in tqdm(as_completed(futures), total=len(futures), desc=args.grid, unit="run"):
+            try:
+                future.result()
+            except RuntimeError as err:
+                failures.append(str(err))
+                print(f"lcbt-reproduce: {err}", file=sys.stderr)
+            aggregate(results)
+    if (results / "runs").exists():
+        aggregate(results)
+        plot(results)
+    for failure in failures:
+        print(f"lcbt-reproduce: FAILED {failure}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
