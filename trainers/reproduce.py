@@ -194,6 +194,15 @@ def _value_at(rows: list[dict[str, float]], key: str, frames: float) -> float | 
     return found
 
 
+def _cost_at(rows: list[dict[str, float]], frames: float) -> float:
+    """Cumulative attack cost at ``frames``, linearly interpolated between logged rows (0 at 0)."""
+    points = [(0.0, 0.0)] + [(r["frames"], r["attack/cost"]) for r in rows if "attack/cost" in r]
+    for (x0, y0), (x1, y1) in zip(points, points[1:]):
+        if x0 <= frames <= x1:
+            return y0 if x1 == x0 else y0 + (y1 - y0) * (frames - x0) / (x1 - x0)
+    return points[-1][1]
+
+
 def run_results(spec: RunSpec, run_dir: Path, frames: int | None = None) -> dict:
     """The results of one finished run, read from its summary.json and metrics.csv."""
     summary = json.loads((run_dir / "summary.json").read_text())
@@ -205,8 +214,8 @@ def run_results(spec: RunSpec, run_dir: Path, frames: int | None = None) -> dict
         value = summary["similarity"] if step >= total else _value_at(rows, "eval/similarity", step)
         similarity[str(step)] = value
     tenth = total / 10
-    cost_first = _value_at(rows, "attack/cost", tenth) or 0.0
-    cost_before_last = _value_at(rows, "attack/cost", total - tenth) or 0.0
+    cost_first = _cost_at(rows, tenth)
+    cost_before_last = _cost_at(rows, total - tenth)
     curve_keys = (
         "frames",
         "train/episode_reward",
