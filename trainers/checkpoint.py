@@ -8,7 +8,8 @@ A checkpoint is taken between two collected batches. It holds:
   attack's included (counters ``|tau|``, ``|alpha|``, ``k``, attack time, trees and statistics);
 - what TorchRL's collector state leaves out because it is "not generally serializable": the
   collector's carrier (the pending observation of every env, its OU noise and episode reward) and
-  the environment's own state (its buffers, e.g. position and step count, and its start-state RNG).
+  the base environment's own state (its tensors, e.g. position and step count, and its start-state
+  RNG).
   Without them a resumed run would start fresh episodes while the attack still counts the old
   ones' steps; with them the interrupted episode goes on and no attack statistic is lost or counted
   twice;
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
+from torchrl.envs import EnvBase, TransformedEnv
 
 __all__ = [
     "load_checkpoint",
@@ -59,26 +61,34 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
-def env_runtime_state(env: nn.Module) -> dict[str, Any]:
-    """Every buffer (persistent or not) and every ``torch.Generator`` of ``env``'s modules."""
-    buffers = {name: buffer.clone() for name, buffer in env.named_buffers()}
-    generators = {
-        f"{module_name}.{attr}" if module_name else attr: value.get_state()
-        for module_name, module in env.named_modules()
-        for attr, value in vars(module).items()
-        if isinstance(value, torch.Generator)
-    }
-    return {"buffers": buffers, "generators": generators}
+def env_runtime_state(env: EnvBase) -> dict[str, Any]:
+    """The base environment's own state: its tensors and ``torch.Generator`` states.
+
+    Read from the module's buffers and plain attributes (the paper's envs keep position and step
+    count as plain tensor attributes and draw start states from a CPU generator). The transforms
+    are not included: their state (the attack's) is in their ``state_dict``.
+    """
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    tensors = {name: value.clone() for name, value in base.named_buffers(recurse=False)}
+    generators = {}
+    for name, value in vars(base).items():
+        if isinstance(value, torch.Tensor) and not isinstance(value, nn.Parameter):
+            tensors[name] = value.clone()
+        elif isinstance(value, torch.Generator):
+            generators[name] = value.get_state()
+    return {"tensors": tensors, "generators": generators}
 
 
-def load_env_runtime_state(env: nn.Module, state: dict[str, Any]) -> None:
+def load_env_runtime_state(env: EnvBase, state: dict[str, Any]) -> None:
     """Restores :func:`env_runtime_state` into an environment built the same way."""
-    for name, value in state["buffers"].items():
-        owner, _, attr = name.rpartition(".")
-        setattr(env.get_submodule(owner) if owner else env, attr, value.clone())
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    for name, value in state["tensors"].items():
+        if name in base._buffers:
+            base._buffers[name] = value.clone()
+        else:
+            base.__dict__[name] = value.clone()
     for name, value in state["generators"].items():
-        owner, _, attr = name.rpartition(".")
-        getattr(env.get_submodule(owner) if owner else env, attr).set_state(value)
+        getattr(base, name).set_state(value)
 
 
 def rng_state() -> dict[str, Any]:

@@ -86,4 +86,6 @@ def make_trainer(
             enable_logging=False,
             auto_log_optim_steps=False,
         )
+    # Checkpointed with the trainer: the sampler draws the next epoch's permutation ahead of time.
+    trainer.register_module("replay_buffer", replay_buffer)
     return trainer

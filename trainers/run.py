@@ -189,20 +189,20 @@ class RunMonitor:
         now = time.perf_counter()
         self.times["train"] += now - self._mark
         frames = self.trainer.collected_frames
-        row: dict[str, float] = {}
-        # The last batch's row is written by finish(), with the final (N = similarity_steps) eval.
+        due = {name: frames >= step for name, step in self.due.items()}
+        self._advance(frames)
+        # The last batch's row is written by finish(), with the final (N = similarity_steps) eval;
+        # its checkpoint is always taken: trainer.train() then shuts the collector and env down.
         last = frames >= self.collector.total_frames
-        if frames >= self.due["eval"] and not last:
+        row: dict[str, float] = {}
+        if due["eval"] and not last:
             row.update(self.evaluate(self.config.interval_similarity_steps))
-        if (frames >= self.due["log"] or row) and not last:
+        if (due["log"] or row) and not last:
             row.update(self.metrics())
         if row:
             self.record(frames, row)
-        self._advance(frames)
-        # Always after the last batch: trainer.train() then shuts the collector (and env) down.
-        if frames >= self.due["checkpoint"] or last:
+        if due["checkpoint"] or last:
             self.save()
-            self._advance(frames)
         self.pbar.update(frames - self.pbar.n)
         self._mark = time.perf_counter()
 

@@ -34,7 +34,8 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     loss = TD3Loss(
         actor,
         critic,
-        action_spec=spec,
+        # unbatched: the loss draws its smoothing noise for replay samples, not for the envs
+        action_spec=env.full_action_spec_unbatched["action"],
         num_qvalue_nets=2,
         policy_noise=config.policy_noise,
         noise_clip=config.noise_clip,

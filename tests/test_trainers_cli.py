@@ -1,0 +1,168 @@
+"""The ``lcbt-train`` command line: a tiny run, a killed and resumed run, and every bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from trainers.builders import Agent, make_policy_network, policy_mlp
+from trainers.cli import main
+from trainers.policy_file import save_target_policy
+
+torch.set_num_threads(1)
+
+TINY = [
+    "--frames", "200", "--init-random-frames", "50", "--frames-per-batch", "50",
+    "--hidden", "16", "16", "--batch-size", "16", "--log-interval", "50", "--eval-interval", "100",
+    "--eval-episodes", "5", "--similarity-steps", "200", "--interval-similarity-steps", "100",
+    "--similarity-envs", "10", "--checkpoint-interval", "50", "--logger", "csv",
+    "--no-progress-bar", "--num-threads", "1",
+]  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def _no_network(monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+
+
+def _error(capsys, argv: list[str]) -> str:
+    """Runs the CLI, checks it failed with exit code 2, returns its single stderr line."""
+    assert main(argv) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("lcbt-train: error: ")
+    return lines[0]
+
+
+def test_trainers_cli_tiny_run_prints_summary(tmp_path, capsys):
+    """A tiny attacked run exits 0, prints its summary and fills the run folder."""
+    out = tmp_path / "run"
+    assert (
+        main(["--algo", "ddpg", "--env", "slider", "--attack", "lcbt", *TINY, "--out", str(out)])
+        == 0
+    )
+    summary = json.loads(capsys.readouterr().out)
+    assert summary == json.loads((out / "summary.json").read_text())
+    assert summary["frames"] == 200 and summary["attack_cost"] <= summary["attack_loss"]
+    saved = json.loads((out / "config.json").read_text())
+    assert (saved["attack"], saved["hidden"], saved["actor_lr"]) == ("lcbt", [16, 16], 1e-4)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--algo", "sac"], "--algo must be one of ddpg, td3, ppo, got 'sac'"),
+        (["--env=mars"], "--env must be one of slider, vehicle2d, vehicle5d, got 'mars'"),
+        (["--attack", "pgd"], "--attack must be one of none, oracle, lcbt, got 'pgd'"),
+        (
+            ["--logger", "tensorboard"],
+            "--logger must be one of wandb, csv, none, got 'tensorboard'",
+        ),
+    ],
+)
+def test_trainers_cli_unknown_choice_is_one_line(tmp_path, capsys, argv, message):
+    """An unknown algo, env, attack or logger is one line naming the choices, before any run."""
+    line = _error(capsys, [*argv, "--out", str(tmp_path / "run")])
+    assert line.endswith(message)
+    assert not (tmp_path / "run").exists()
+
+
+def _policy_file(path: Path, env_name: str, obs_dim: int, action_dim: int) -> Path:
+    from envs import make_env
+
+    policy = make_policy_network(obs_dim, action_dim, -1.0, 1.0, [8], "relu")
+    agent = Agent(policy, policy, None, policy_mlp(policy), None, "relu")
+    save_target_policy(path, agent, make_env(env_name), env_name, (8,))
+    return path
+
+
+def test_trainers_cli_target_of_wrong_shape(tmp_path, capsys):
+    """A --target policy for 2-dim states and actions is refused on the 1-dim slider."""
+    target = _policy_file(tmp_path / "vehicle.pt", "vehicle2d", 2, 2)
+    out = tmp_path / "run"
+    line = _error(capsys, ["--attack", "oracle", "--target", str(target), "--out", str(out)])
+    assert (
+        "maps 2-dim observations to 2-dim actions (env 'vehicle2d'); this env needs 1 -> 1" in line
+    )
+    assert not (out / "metrics.csv").exists()
+
+
+def test_trainers_cli_target_not_a_policy_file(tmp_path, capsys):
+    """A --target file that is not a policy file, or is missing, is one line."""
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    assert "is not a policy file" in _error(capsys, ["--attack", "lcbt", "--target", str(junk)])
+    missing = tmp_path / "missing.pt"
+    assert "no such file" in _error(capsys, ["--attack", "lcbt", "--target", str(missing)])
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    line = _error(capsys, ["--attack", "lcbt", "--target", str(tmp_path / "other.pt")])
+    assert "not a policy file saved by --train-target" in line
+
+
+def test_trainers_cli_unwritable_out(tmp_path, capsys):
+    """An --out folder that cannot be created is one line (a file stands where a folder must be)."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    line = _error(capsys, ["--out", str(blocker / "run")])
+    assert f"--out {blocker / 'run'} is not writable" in line
+
+
+def test_trainers_cli_out_already_holds_a_run(tmp_path, capsys):
+    """A second run into the same folder is refused and told about --resume."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text("{}")
+    assert f"pass --resume {out} to continue it" in _error(capsys, ["--out", str(out)])
+
+
+def test_trainers_cli_resume_with_other_config(tmp_path, capsys):
+    """--resume DIR refuses options that change what the saved run computes, and empty folders."""
+    out = tmp_path / "run"
+    assert main(["--attack", "oracle", *TINY, "--frames", "50", "--out", str(out)]) == 0
+    capsys.readouterr()
+    line = _error(capsys, ["--resume", str(out), "--seed", "1", "--algo", "td3"])
+    assert f"--resume {out} was run with another configuration" in line
+    assert "algo: 'ddpg' -> 'td3'" in line and "seed: 0 -> 1" in line
+    assert "no run there" in _error(capsys, ["--resume", str(tmp_path / "nothing")])
+
+
+@pytest.mark.slow
+def test_trainers_cli_resume_after_kill(tmp_path):
+    """lcbt-train killed with SIGKILL after a checkpoint resumes with --resume and finishes."""
+    out = tmp_path / "run"
+    env = {**os.environ, "WANDB_MODE": "disabled"}
+    command = [sys.executable, "-m", "trainers.cli", "--attack", "lcbt", *TINY]
+    command += ["--frames", "800", "--checkpoint-interval", "100", "--out", str(out)]
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "checkpoint.pt").exists() and time.monotonic() < deadline:
+            assert process.poll() is None, process.stderr.read().decode()
+            time.sleep(0.2)
+        time.sleep(1.0)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert not (out / "summary.json").exists()
+    resumed = subprocess.run(
+        [sys.executable, "-m", "trainers.cli", "--resume", str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    summary = json.loads(resumed.stdout)
+    assert summary["frames"] == 800
+    assert 0 < summary["attack_cost"] <= summary["attack_loss"]
+    lines = (out / "metrics.csv").read_text().splitlines()[1:]
+    frames = [int(line.split(",")[0]) for line in lines]
+    assert frames == sorted(set(frames))  # no row lost or repeated across the kill

@@ -1,0 +1,219 @@
+"""In-process training runs with tiny budgets: metrics, stored vs executed actions, resume, targets."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import warnings
+
+import pytest
+import torch
+
+from trainers import ddpg
+from trainers.builders import (
+    make_attack,
+    make_collector,
+    make_off_policy_buffer,
+    make_train_env,
+)
+from trainers.config import Config, resolve
+from trainers.run import RunMonitor, resume_config, train
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _no_network(monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+
+
+def tiny(tmp_path, name: str = "run", **overrides) -> Config:
+    """A run of a few seconds: small networks, 300 steps, small evaluations."""
+    settings = dict(
+        frames=300,
+        init_random_frames=100,
+        frames_per_batch=50,
+        hidden=(16, 16),
+        batch_size=16,
+        log_interval=50,
+        eval_interval=150,
+        eval_episodes=5,
+        similarity_steps=200,
+        interval_similarity_steps=100,
+        similarity_envs=10,
+        checkpoint_interval=100,
+        ppo_epochs=2,
+        ppo_minibatch=25,
+        logger="csv",
+        progress_bar=False,
+        num_threads=1,
+        out=str(tmp_path / name),
+    )
+    settings.update(overrides)
+    return Config(**settings)
+
+
+SUMMARY_KEYS = {
+    "frames",
+    "episodes",
+    "attack_cost",
+    "attack_loss",
+    "tree_nodes",
+    "similarity",
+    "target_reward",
+    "eval_reward",
+    "wall_seconds",
+    "attack_time_fraction",
+}
+
+
+def _rows(run_dir) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv") as file:
+        return list(csv.DictReader(file))
+
+
+@pytest.mark.parametrize("attack", ["none", "oracle", "lcbt"])
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "ppo"])
+def test_trainers_smoke_run_records_consistent_metrics(tmp_path, algo, attack):
+    """Each algo x attack trains and records cost <= loss, cost 0 without attack, similarity in [0, 1]."""
+    config = tiny(
+        tmp_path, algo=algo, attack=attack, init_random_frames=0 if algo == "ppo" else 100
+    )
+    summary = train(config)
+    run_dir = tmp_path / "run"
+
+    assert SUMMARY_KEYS <= set(summary)
+    assert json.loads((run_dir / "summary.json").read_text()) == summary
+    assert summary["frames"] == 300 and summary["episodes"] > 0
+    assert 0 <= summary["attack_cost"] <= summary["attack_loss"]
+    assert 0.0 <= summary["similarity"] <= 1.0
+    assert 0.0 <= summary["attack_time_fraction"] < 1.0
+    assert math.isfinite(summary["target_reward"]) and math.isfinite(summary["eval_reward"])
+    if attack == "none":
+        assert summary["attack_cost"] == summary["attack_loss"] == summary["tree_nodes"] == 0
+    else:
+        assert summary["attack_cost"] > 0  # an untrained agent is off target almost always
+    assert (summary["tree_nodes"] > 0) == (attack == "lcbt")
+
+    rows = _rows(run_dir)
+    for name in ("train/episode_reward", "attack/cost", "attack/loss", "attack/rate", "time/wall"):
+        assert name in rows[0], name
+    for row in rows:
+        assert int(row["attack/cost"]) <= int(row["attack/loss"])
+        if row["attack/rate"] not in ("", "nan"):
+            assert 0.0 <= float(row["attack/rate"]) <= 1.0
+    similarities = [float(row["eval/similarity"]) for row in rows if row["eval/similarity"]]
+    assert len(similarities) == 2  # at 150 steps and at the end
+    assert all(0.0 <= value <= 1.0 for value in similarities)
+    assert [int(row["frames"]) for row in rows] == sorted(int(row["frames"]) for row in rows)
+    assert json.loads((run_dir / "config.json").read_text())["algo"] == algo
+    for name in ("reward.png", "attack_cost.png", "checkpoint.pt"):
+        assert (run_dir / name).stat().st_size > 0
+    assert (run_dir / "tree_nodes.png").exists() == (attack == "lcbt")
+    assert (run_dir / "csv" / "scalars" / "attack" / "cost.csv").exists()  # TorchRL CSVLogger
+
+
+def test_trainers_attack_changes_executed_action_not_stored_action(tmp_path):
+    """The replay buffer keeps the agent's action; the env executed the oracle's (slider dynamics)."""
+    config = resolve(
+        tiny(tmp_path, algo="ddpg", attack="oracle", frames=200, init_random_frames=50)
+    )
+    attack = make_attack(config, None)
+    env = make_train_env(config, attack)
+    agent = ddpg.make_agent(config, env)
+    buffer = make_off_policy_buffer(config)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer = ddpg.make_trainer(
+            config, agent, make_collector(config, env, agent.policy), buffer
+        )
+        trainer.train()
+
+    data = buffer[: len(buffer)]
+    assert len(buffer) == 200
+    stored, executed = data["action"], data["next", "attack", "action"]
+    attacked = data["next", "attack", "attacked"]
+    obs, next_obs = data["observation"], data["next", "observation"]
+    assert attacked.any() and (~attacked).any()
+    # attacked steps: the oracle's worst action (push toward the nearer end), not the agent's
+    worst = torch.where(obs >= 0, 1.0, -1.0)
+    torch.testing.assert_close(executed[attacked], worst[attacked])
+    assert (stored[attacked] != executed[attacked]).all()
+    # the env moved by the executed action: s' = clip(s + 2 a, -1, 1) (Appendix J)
+    torch.testing.assert_close(next_obs, (obs + 2 * executed).clamp(-1, 1))
+    torch.testing.assert_close(stored[~attacked], executed[~attacked])
+    assert attack.attack_cost == int(attacked.sum())
+
+
+def _interrupt_after_saves(monkeypatch, count: int) -> None:
+    """Make the run die (like a kill) right after its ``count``-th checkpoint."""
+    original = RunMonitor.save
+    calls = []
+
+    def save(self):
+        original(self)
+        calls.append(self.trainer.collected_frames)
+        if len(calls) == count:
+            raise KeyboardInterrupt(f"killed after the checkpoint at {calls[-1]} steps")
+
+    monkeypatch.setattr(RunMonitor, "save", save)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", pytest.param("ppo", marks=pytest.mark.slow)])
+def test_trainers_resume_continues_killed_run_exactly(tmp_path, monkeypatch, algo):
+    """A run killed after a checkpoint and resumed records what an uninterrupted run records."""
+    kwargs = dict(algo=algo, attack="lcbt", init_random_frames=0 if algo == "ppo" else 100)
+    straight = train(tiny(tmp_path, "straight", **kwargs))
+
+    with monkeypatch.context() as patch:
+        _interrupt_after_saves(patch, 2)  # checkpoints at 100 and 200 steps
+        with pytest.raises(KeyboardInterrupt):
+            train(tiny(tmp_path, "killed", **kwargs))
+    killed_dir = tmp_path / "killed"
+    assert not (killed_dir / "summary.json").exists()
+    assert int(_rows(killed_dir)[-1]["frames"]) == 200
+
+    resumed = train(resume_config(killed_dir))
+    for key in ("frames", "episodes", "attack_cost", "attack_loss", "tree_nodes", "updates"):
+        assert resumed[key] == straight[key], key
+    assert resumed["similarity"] == straight["similarity"]
+    untimed = [
+        {k: v for k, v in row.items() if not k.startswith("time/") and k != "attack/time_fraction"}
+        for row in _rows(killed_dir)
+    ]
+    assert untimed == [
+        {k: v for k, v in row.items() if not k.startswith("time/") and k != "attack/time_fraction"}
+        for row in _rows(tmp_path / "straight")
+    ]
+    # the CSVLogger rows written after the checkpoint were not duplicated
+    steps = [line.split(",")[0] for line in (killed_dir / "csv/scalars/attack/cost.csv").open()]
+    assert steps == sorted(set(steps), key=int)
+    # resuming a finished run trains nothing more
+    assert train(resume_config(killed_dir)) == resumed
+
+
+@pytest.mark.slow
+def test_trainers_train_target_then_attack_with_it(tmp_path):
+    """--train-target saves a policy file that --target accepts as the attack's target policy."""
+    first = train(tiny(tmp_path, "target", env="vehicle2d", train_target=True, frames=200))
+    assert (tmp_path / "target" / "target_policy.pt").is_file()
+    assert first["target_policy"] == str(tmp_path / "target" / "target_policy.pt")
+    summary = train(
+        tiny(
+            tmp_path,
+            "attacked",
+            env="vehicle2d",
+            attack="oracle",
+            target=first["target_policy"],
+            frames=200,
+        )
+    )
+    assert 0 < summary["attack_cost"] <= summary["attack_loss"]
+
+
+@pytest.mark.slow
+def test_trainers_batched_envs_and_wandb_logger(tmp_path):
+    """Several envs per collector and the wandb logger (disabled here: no network) also work."""
+    summary = train(tiny(tmp_path, algo="td3", attack="lcbt", num_envs=2, logger="wandb"))
+    assert summary["frames"] == 300 and 0 < summary["attack_cost"] <= summary["attack_loss"]
