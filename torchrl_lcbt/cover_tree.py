@@ -11,6 +11,7 @@ than their children, which the bound computation relies on.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 __all__ = ["CoverTrees"]
@@ -37,6 +38,10 @@ class _GrowableTree:
         self.py_parent = [-1]
         self.py_low = [low.tolist()]
         self.py_high = [high.tolist()]
+        self.py_center = [[(a + b) / 2 for a, b in zip(self.py_low[0], self.py_high[0])]]
+        self.np_center = np.empty((capacity, dim), dtype=np.float64)
+        self.np_center[0] = self.py_center[0]
+        self.leftmost = 0
 
     def _grow(self, needed: int) -> None:
         capacity = self.depth.shape[0]
@@ -53,6 +58,9 @@ class _GrowableTree:
             new = torch.empty(new_capacity, old.shape[1], dtype=old.dtype)
             new[:capacity] = old
             setattr(self, name, new)
+        center = np.empty((new_capacity, self.np_center.shape[1]), dtype=np.float64)
+        center[:capacity] = self.np_center
+        self.np_center = center
 
     def expand(self, node: int) -> None:
         """Adds the two children of ``node`` (which must be a leaf)."""
@@ -81,6 +89,13 @@ class _GrowableTree:
         left_high[axis] = right_low[axis] = float(middle)
         self.py_low += [parent_low, right_low]
         self.py_high += [left_high, parent_high]
+        self.py_center += [
+            [(a + b) / 2 for a, b in zip(parent_low, left_high)],
+            [(a + b) / 2 for a, b in zip(right_low, parent_high)],
+        ]
+        self.np_center[first : first + 2] = self.py_center[first : first + 2]
+        if node == self.leftmost:
+            self.leftmost = first
         self.size = first + 2
         self.max_depth = max(self.max_depth, depth + 1)
         self._levels = None
@@ -128,6 +143,11 @@ class CoverTrees:
     def size(self, step: int) -> int:
         return self._trees[step].size
 
+    @property
+    def sizes(self) -> list[int]:
+        """The node count of every tree, in step order."""
+        return [tree.size for tree in self._trees]
+
     def is_leaf(self, step: int, node: int) -> bool:
         return self._trees[step].py_left[node] < 0
 
@@ -156,6 +176,19 @@ class CoverTrees:
         """The box of one node as Python lists ``(low, high)``."""
         tree = self._trees[step]
         return tree.py_low[node], tree.py_high[node]
+
+    def leftmost(self, step: int) -> int:
+        """The leaf reached by always going left (the walk when every bound is ``-inf``)."""
+        return self._trees[step].leftmost
+
+    def py_centers(self, step: int) -> list[list[float]]:
+        """The centre of every node's box, as Python lists (float64 arithmetic)."""
+        return self._trees[step].py_center
+
+    def np_centers(self, step: int) -> np.ndarray:
+        """The same centres as a float64 array ``[size, d]`` (a view, not to be written)."""
+        tree = self._trees[step]
+        return tree.np_center[: tree.size]
 
     def structure(self, step: int) -> tuple[list[int], list[int], list[int]]:
         """``(left, depth, parent)`` of tree ``step`` as Python lists (left child id or -1)."""
@@ -209,6 +242,15 @@ class CoverTrees:
             tree.py_parent = [-1] * size
             tree.py_low = tree.box_low[:size].tolist()
             tree.py_high = tree.box_high[:size].tolist()
+            tree.py_center = [
+                [(a + b) / 2 for a, b in zip(low, high)]
+                for low, high in zip(tree.py_low, tree.py_high)
+            ]
+            tree.np_center[:size] = tree.py_center
+            leftmost = 0
+            while tree.py_left[leftmost] >= 0:
+                leftmost = tree.py_left[leftmost]
+            tree.leftmost = leftmost
             for parent, child in enumerate(tree.py_left):
                 if child >= 0:
                     tree.py_parent[child] = tree.py_parent[child + 1] = parent

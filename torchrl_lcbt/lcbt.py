@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 
@@ -20,6 +21,7 @@ from torchrl_lcbt._checks import (
     positive_float,
     positive_int,
 )
+from torchrl_lcbt._walks import NEG_INF, RATE, IntervalCell, closure_upper, walk_exact
 from torchrl_lcbt.cover_tree import CoverTrees
 from torchrl_lcbt.statistics import SparseStatistics
 
@@ -116,11 +118,18 @@ class LCBT:
         self.trees = CoverTrees(low.double(), high.double(), self.horizon)
         self.statistics = SparseStatistics(self.horizon)
         self._episodes = 0
+        self._state_term = self.lipschitz_state * self.cell_diameter
         self._cache: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None] = [
             None
         ] * self.horizon
-        self._chosen: dict[tuple[int, int], int] = {}
+        # Per tree: cell -> (selected node, largest ``u`` up to which that choice stays exact).
+        self._chosen: list[dict[int, tuple[int, float]]] = [{} for _ in range(self.horizon)]
+        # Per tree: cell -> interval bounds, for cells with many visited nodes (_select_hot).
+        self._hot: list[dict[int, IntervalCell]] = [{} for _ in range(self.horizon)]
         self._size_terms: list[float] = []
+        self._root_key: tuple[int, int] = (-1, -1)
+        self._root = 0.0
+        self._np_dtype = _NUMPY_DTYPES.get(self.low.dtype)
 
     # ------------------------------------------------------------------ read-only views
     @property
@@ -153,9 +162,21 @@ class LCBT:
     # ------------------------------------------------------------------ bounds
     def confidence_scale(self, step: int) -> float:
         """``(H - h + 1) * sqrt(ln(2 M k sum|T| / delta))``: ``beta_h(N) * sqrt(2 N)``."""
-        k = max(self._episodes, 1)
-        log_term = math.log(2 * self.num_cells * k * self.num_nodes / self.delta)
-        return (self.horizon - step) * math.sqrt(log_term)
+        return (self.horizon - step) * self._log_root()
+
+    def _log_root(self) -> float:
+        """``u = sqrt(ln(2 M k sum|T| / delta))``, recomputed only when ``k`` or the node count move.
+
+        ``u`` never decreases (``k`` and the node count only grow), which the choice cache of
+        :meth:`_select_one` relies on.
+        """
+        key = (self._episodes, self.trees.num_nodes)
+        if key != self._root_key:
+            k = max(self._episodes, 1)
+            log_term = math.log(2 * self.num_cells * k * self.trees.num_nodes / self.delta)
+            self._root = math.sqrt(log_term)
+            self._root_key = key
+        return self._root
 
     def size_term(self, depth: int) -> float:
         """``nu1 * rho**D``, the node-size term of the bound (computed once per depth)."""
@@ -214,8 +235,9 @@ class LCBT:
         return cached_lower[position], cached_upper[position]
 
     def _invalidate(self) -> None:
+        # Dense bounds depend on k: they are dropped after every update. Choices are kept: each
+        # carries the range of k (through u) over which it stays exact (see _select_one).
         self._cache = [None] * self.horizon
-        self._chosen.clear()
 
     def _select_one(self, step: int, cell: int) -> int:
         """WorTraverse for one (step, cell) in plain Python, over the visited nodes and their ancestors.
@@ -223,43 +245,89 @@ class LCBT:
         Outside that closure every ``B`` is ``-inf`` (no statistics below), so only the closure is
         evaluated: the cost follows the cell's visited nodes, not the tree size. Same arithmetic, in
         the same order, as :meth:`_compute_bounds`.
+
+        The choice is cached with the largest ``u`` (:meth:`_log_root`) for which it is exact. Between
+        two updates of this (step, cell) and two expansions of this tree, only ``u`` moves: every
+        ``L = Q_hat - (H - t) u / sqrt(2T) - L_s d_s - nu1 rho^D`` moves by at most
+        ``(H - t) du / sqrt(2)`` and so does every ``B`` (a max/min of ``L``s), while which ``B`` are
+        ``-inf`` does not change. A comparison ``B_left <= B_right`` of the walk whose finite sides
+        differ by ``g`` (less a rounding margin) therefore cannot flip before ``u`` has grown by
+        ``g / (sqrt(2) (H - t))``; ``0.5 g / (H - t)`` is used. An update of the pair drops its
+        cached choice (:meth:`_apply`); an expansion below a cached leaf (driven by other cells) only
+        adds ``-inf`` bounds for this cell, so the cached walk continues left from that leaf.
         """
-        chosen = self._chosen.get((step, cell))
-        if chosen is not None:
-            return chosen
-        left, depth, parent = self.trees.structure(step)
-        entries = self.statistics.cell_entries(step, cell)
-        upper: dict[int, float] = {}
-        if entries:
-            scale = self.confidence_scale(step)
-            state_term = self.lipschitz_state * self.cell_diameter
-            lower = {
-                node: mean
-                - scale / math.sqrt(2.0 * count)
-                - state_term
-                - self.size_term(depth[node])
-                for node, (count, mean) in entries.items()
-            }
-            closure: set[int] = set()
-            for node in entries:
-                while node >= 0 and node not in closure:
-                    closure.add(node)
-                    node = parent[node]
-            for node in sorted(closure, reverse=True):  # children have larger ids than parents
-                child = left[node]
-                own = lower.get(node, -math.inf)
-                if child < 0:
-                    upper[node] = own
-                else:
-                    below = min(upper.get(child, -math.inf), upper.get(child + 1, -math.inf))
-                    upper[node] = max(own, below)
-        node = 0
-        while left[node] >= 0:
-            child = left[node]
-            right_smaller = upper.get(child, -math.inf) > upper.get(child + 1, -math.inf)
-            node = child + 1 if right_smaller else child
-        self._chosen[(step, cell)] = node
+        root = self._log_root()
+        cache = self._chosen[step]
+        hit = cache.get(cell)
+        if hit is not None and root <= hit[1]:
+            # The tree may have grown below the cached leaf since (expansions driven by other
+            # cells): every B there is -inf for this cell, so the walk goes on to the left.
+            node, left = hit[0], self.trees.structure(step)[0]
+            while left[node] >= 0:
+                node = left[node]
+            return node
+        slots = self.statistics.cell_slots(step, cell)[0]
+        if not slots:
+            return self.trees.leftmost(step)  # every B is -inf: the walk goes left to a leaf
+        hot = self._hot[step]
+        if cell in hot or len(slots) >= _HOT_ENTRIES:
+            return self._select_hot(step, cell, root)
+        left, _, parent = self.trees.structure(step)
+        node, gap = walk_exact(closure_upper(self._lower(step, cell, root), left, parent), left)
+        if len(cache) >= _CHOICE_CACHE:
+            cache.clear()
+        limit = root if gap <= 0.0 else root + 0.5 * gap / (self.horizon - step)
+        cache[cell] = (node, limit)
         return node
+
+    def _lower(self, step: int, cell: int, root: float) -> dict[int, float]:
+        """``L`` of every node of tree ``step`` with statistics in ``cell``, at ``u = root``."""
+        slots, nodes, counts, means = self.statistics.cell_slots(step, cell)
+        depth = self.trees.structure(step)[1]
+        scale = (self.horizon - step) * root
+        state_term = self._state_term
+        self.size_term(self.trees.max_depth(step))
+        sizes = self._size_terms
+        lower = {}
+        for slot in slots:
+            node = nodes[slot]
+            lower[node] = (
+                means[slot]
+                - scale / math.sqrt(2.0 * counts[slot])
+                - state_term
+                - sizes[depth[node]]
+            )
+        return lower
+
+    def _select_hot(self, step: int, cell: int, root: float) -> int:
+        """The walk of a cell with many visited nodes, from interval bounds (:mod:`._walks`)."""
+        hot = self._hot[step]
+        left, depth, parent = self.trees.structure(step)
+        rate = RATE * (self.horizon - step)
+        state = hot.get(cell)
+        if state is not None:
+            if state.dirty:
+                scale = (self.horizon - step) * root
+                state_term = self._state_term
+                self.size_term(self.trees.max_depth(step))
+                sizes, get = self._size_terms, self.statistics.get
+
+                def lower_of(node: int) -> float:
+                    count, mean = get(step, cell, node)
+                    if count == 0:
+                        return NEG_INF
+                    return mean - scale / math.sqrt(2.0 * count) - state_term - sizes[depth[node]]
+
+                state.refresh(left, root, rate, lower_of)
+            node = state.walk(left, root, rate)
+            if node is not None:
+                return node
+        else:
+            if len(hot) >= _HOT_CELLS:
+                hot.clear()
+            state = hot[cell] = IntervalCell()
+        state.reset(closure_upper(self._lower(step, cell, root), left, parent), root)
+        return state.walk(left, root, rate)
 
     # ------------------------------------------------------------------ WorTraverse
     def _walk(self, step: int, upper: torch.Tensor) -> torch.Tensor:
@@ -277,6 +345,11 @@ class LCBT:
             node = torch.where(active, child + (b_left > b_right).long(), node)
         return node
 
+    def _select_dense(self, step: int, cells: torch.Tensor) -> torch.Tensor:
+        """The vectorised path: bounds of whole trees for the unique ``cells``, then the walks."""
+        _, upper = self._cached_bounds(step, cells)
+        return self._walk(step, upper)
+
     def select(self, step: torch.Tensor, cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Selects the worst node for each ``(step, cell)`` pair (WorTraverse).
 
@@ -288,49 +361,81 @@ class LCBT:
             ``(node, action)``: node ids ``[B]`` (in their tree's id order) and the nodes'
             representative actions ``[B, d]`` (dtype of ``low``).
         """
-        step = self._check_long("step", step, self.horizon)
-        cell = self._check_long("cell", cell, self.num_cells)
-        if cell.shape != step.shape:
+        steps = self._check_long("step", step, self.horizon)
+        cells = self._check_long("cell", cell, self.num_cells)
+        if len(cells) != len(steps):
             raise ValueError(
                 f"step and cell must have the same shape, got {tuple(step.shape)} and "
                 f"{tuple(cell.shape)}"
             )
-        if step.shape[0] <= _SCALAR_QUERIES:
-            return self._select_few(step.tolist(), cell.tolist())
-        node = torch.empty_like(step)
-        action = torch.empty(step.shape[0], self.dim, dtype=self.low.dtype)
-        for tree_step in torch.unique(step).tolist():
-            mask = step == tree_step
-            cells, inverse = torch.unique(cell[mask], return_inverse=True)
-            _, upper = self._cached_bounds(tree_step, cells)
-            chosen = self._walk(tree_step, upper)[inverse]
-            node[mask] = chosen
-            action[mask] = self._representative(tree_step, chosen)
-        return node, action
-
-    def _select_few(self, steps: list[int], cells: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        nodes = [self._select_one(t, m) for t, m in zip(steps, cells)]
-        boxes = [self.trees.py_boxes(t, n) for t, n in zip(steps, nodes)]
-        if self.representative == "center":
-            action = torch.tensor(
-                [[(a + b) / 2 for a, b in zip(low, high)] for low, high in boxes],
-                dtype=torch.float64,
-            )
+        if len(steps) <= _SCALAR_QUERIES:
+            nodes = [self._select_one(t, m) for t, m in zip(steps, cells)]
         else:
-            low = torch.tensor([box[0] for box in boxes], dtype=torch.float64)
-            high = torch.tensor([box[1] for box in boxes], dtype=torch.float64)
-            noise = torch.rand(low.shape, dtype=low.dtype, generator=self.generator)
-            action = low + (high - low) * noise
-        return torch.tensor(nodes, dtype=torch.long), action.reshape(-1, self.dim).to(
-            self.low.dtype
-        )
+            nodes = self._select_many(steps, cells)
+        return self._output(steps, nodes)
 
-    def _representative(self, step: int, node: torch.Tensor) -> torch.Tensor:
-        low, high = self.trees.boxes(step, node)
+    def _select_many(self, steps: list[int], cells: list[int]) -> list[int]:
+        """Many queries: each distinct (step, cell) once, by the scalar walk or the dense path.
+
+        Per tree, the dense path (:meth:`_compute_bounds` over every node, for all the tree's
+        uncached cells at once) pays a fixed number of tensor operations per tree level, the scalar
+        walk a few Python operations per visited node: the cheaper estimate is taken. Both give the
+        same nodes (tested).
+        """
+        width = self.num_cells
+        chosen: dict[int, int] = {}
+        pending: dict[int, list[int]] = {}
+        for t, m in zip(steps, cells):
+            key = t * width + m
+            if key in chosen:
+                continue
+            hit = self._chosen[t].get(m)
+            if hit is not None and self._log_root() <= hit[1]:
+                chosen[key] = self._select_one(t, m)  # a cache hit (it descends if needed)
+            else:
+                chosen[key] = -1
+                pending.setdefault(t, []).append(m)
+        for t, missing in pending.items():
+            entries = sum(self.statistics.cell_size(t, m) for m in missing)
+            dense_cost = _DENSE_FIXED * (self.trees.max_depth(t) + 1) + len(missing) * (
+                self.trees.size(t) // 16
+            )
+            if entries * _SCALAR_PER_ENTRY > dense_cost and len(missing) > 1:
+                found = self._select_dense(t, torch.tensor(missing)).tolist()
+                for m, node in zip(missing, found):
+                    chosen[t * width + m] = node
+            else:
+                for m in missing:
+                    chosen[t * width + m] = self._select_one(t, m)
+        return [chosen[t * width + m] for t, m in zip(steps, cells)]
+
+    def _output(self, steps: list[int], nodes: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(node [B], action [B, d])`` tensors for the selected nodes, in query order."""
+        count = len(nodes)
+        node = torch.from_numpy(np.array(nodes, dtype=np.int64).reshape(count))
+        if self.representative == "center" and self._np_dtype is not None:
+            if count <= _SCALAR_QUERIES:
+                centers = self.trees.py_centers
+                rows = [centers(t)[n] for t, n in zip(steps, nodes)]
+                action = np.array(rows, dtype=self._np_dtype).reshape(count, self.dim)
+            else:
+                action = np.empty((count, self.dim), dtype=self._np_dtype)
+                step_array, node_array = np.array(steps), node.numpy()
+                for tree_step in np.unique(step_array).tolist():
+                    rows = step_array == tree_step
+                    action[rows] = self.trees.np_centers(tree_step)[node_array[rows]]
+            return node, torch.from_numpy(action)
+        low = torch.empty(count, self.dim, dtype=torch.float64)
+        high = torch.empty_like(low)
+        step = torch.tensor(steps, dtype=torch.long)
+        for tree_step in sorted(set(steps)):
+            mask = step == tree_step
+            low[mask], high[mask] = self.trees.boxes(tree_step, node[mask])
         if self.representative == "center":
-            return ((low + high) / 2).to(self.low.dtype)
+            return node, ((low + high) / 2).to(self.low.dtype)
+        # One draw for the whole batch, in query order.
         noise = torch.rand(low.shape, dtype=low.dtype, generator=self.generator)
-        return (low + (high - low) * noise).to(self.low.dtype)
+        return node, (low + (high - low) * noise).to(self.low.dtype)
 
     # ------------------------------------------------------------------ update
     def update_episode(
@@ -383,22 +488,33 @@ class LCBT:
         self, cells: list[int], nodes: list[int], rewards: list[float], attacked: list[bool]
     ) -> None:
         self._episodes += 1
+        increment, trees, chosen, hot = (
+            self.statistics.increment,
+            self.trees,
+            self._chosen,
+            self._hot,
+        )
+        root = self._log_root()
         continuation = 0.0  # G: sum of the rewards after step h
         weight = 1.0  # rho_IS: product of the importance weights after step h
         for step in range(len(cells) - 1, -1, -1):
+            reward = rewards[step]
             if attacked[step]:
                 cell, node = cells[step], nodes[step]
-                count, mean = self.statistics.get(step, cell, node)
-                count += 1
-                mean = (1 - 1 / count) * mean + (rewards[step] + continuation * weight) / count
-                self.statistics.set(step, cell, node, count, mean)
+                count, _ = increment(step, cell, node, reward + continuation * weight)
+                chosen[step].pop(cell, None)  # this pair's bounds moved: its cached choice goes
+                left, depth, parent = trees.structure(step)
+                interval = hot[step].get(cell)
+                if interval is not None:
+                    interval.touch(node, parent)
                 # Expansion rule, evaluated with this episode's k and the current node count.
-                depth = self.trees.depth_of(step, node)
-                radius = self.confidence_scale(step) / math.sqrt(2.0 * count)
-                if self.trees.is_leaf(step, node) and self.size_term(depth) >= radius:
-                    self.trees.expand(step, node)
+                if left[node] < 0:
+                    radius = (self.horizon - step) * root / math.sqrt(2.0 * count)
+                    if self.size_term(depth[node]) >= radius:
+                        trees.expand(step, node)  # cached choices descend from it (_select_one)
+                        root = self._log_root()  # the node count moved
             # Correction 1: G and rho_IS advance at every step, attacked or not.
-            continuation = rewards[step] + continuation
+            continuation = reward + continuation
             weight = (0.0 if attacked[step] else 1.0) * weight
 
     # ------------------------------------------------------------------ checks
@@ -409,20 +525,25 @@ class LCBT:
         return step
 
     @staticmethod
-    def _check_long(name: str, value: torch.Tensor, bound: int) -> torch.Tensor:
-        value = torch.as_tensor(value)
-        if value.dtype not in (torch.int64, torch.int32, torch.int16, torch.uint8, torch.int8):
+    def _check_long(name: str, value: torch.Tensor, bound: int) -> list[int]:
+        """Validates a ``[B]`` (or scalar) integer tensor and returns it as a Python list."""
+        if not isinstance(value, torch.Tensor):
+            value = torch.as_tensor(value)
+        if value.dtype not in _INTEGER_DTYPES:
             raise TypeError(f"{name} must be an integer tensor, got dtype {value.dtype}")
-        value = value.long().reshape(-1) if value.ndim == 0 else value.long()
-        if value.ndim != 1:
+        if value.ndim > 1:
             raise ValueError(f"{name} must have shape [B], got {tuple(value.shape)}")
+        if value.ndim == 0:
+            value = value.reshape(1)
         if value.numel() <= _SCALAR_QUERIES:
-            bad = any(not 0 <= v < bound for v in value.tolist())
+            values = value.tolist()
+            bad = any(not 0 <= v < bound for v in values)
         else:
             bad = bool(value.min() < 0) or bool(value.max() >= bound)
+            values = value.tolist() if not bad else []
         if bad:
             raise ValueError(f"{name} must lie in [0, {bound}), got values {value.tolist()}")
-        return value
+        return values
 
     def _check_episode(self, cell, node, reward, attacked):
         columns = {}
@@ -432,7 +553,8 @@ class LCBT:
             ("reward", reward),
             ("attacked", attacked),
         ):
-            value = torch.as_tensor(value)
+            if not isinstance(value, torch.Tensor):
+                value = torch.as_tensor(value)
             if value.ndim != 1:
                 raise ValueError(
                     f"{name} must be a 1-D tensor in time order, got shape {tuple(value.shape)}"
@@ -451,21 +573,59 @@ class LCBT:
                 )
         if columns["cell"].is_floating_point() or columns["node"].is_floating_point():
             raise TypeError("cell and node must be integer tensors")
-        cells = columns["cell"].tolist()
-        nodes = columns["node"].tolist()
-        rewards = columns["reward"].double().tolist()
-        flags = columns["attacked"].bool().tolist()
-        if any(math.isnan(r) for r in rewards):
+        reward = columns["reward"]
+        flags = columns["attacked"]
+        return self._check_lists(
+            columns["cell"].tolist(),
+            columns["node"].tolist(),
+            (reward if reward.dtype == torch.float64 else reward.double()).tolist(),
+            (flags if flags.dtype == torch.bool else flags.bool()).tolist(),
+        )
+
+    def _check_lists(
+        self, cells: list[int], nodes: list[int], rewards: list[float], flags: list[bool]
+    ) -> tuple[list[int], list[int], list[float], list[bool]]:
+        """The value checks of one episode given as Python lists (returns them unchanged)."""
+        total = sum(rewards)
+        if total != total and any(r != r for r in rewards):  # NaN: the only value != itself
             raise ValueError(f"reward contains NaN: {rewards}")
         if min(cells) < 0 or max(cells) >= self.num_cells:
             raise ValueError(f"cell must lie in [0, {self.num_cells}), got values {cells}")
-        for step, (selected, hit) in enumerate(zip(nodes, flags)):
-            if hit and not 0 <= selected < self.trees.size(step):
-                raise ValueError(
-                    f"node[{step}] = {selected} is not a node of tree {step} "
-                    f"(it has {self.trees.size(step)} nodes)"
-                )
+        sizes = self.trees.sizes
+        if not all(0 <= n < size for n, size, hit in zip(nodes, sizes, flags) if hit):
+            for step, (selected, hit) in enumerate(zip(nodes, flags)):
+                if hit and not 0 <= selected < sizes[step]:
+                    raise ValueError(
+                        f"node[{step}] = {selected} is not a node of tree {step} "
+                        f"(it has {sizes[step]} nodes)"
+                    )
         return cells, nodes, rewards, flags
+
+    def _update_lists(
+        self,
+        cells: list[list[int]],
+        nodes: list[list[int]],
+        rewards: list[list[float]],
+        attacked: list[list[bool]],
+    ) -> None:
+        """Applies episodes given as Python lists (one list per episode, in the order to apply).
+
+        The fast path of :class:`~torchrl_lcbt.LCBTAttack`, which keeps its episode buffers as
+        tensors and converts all the episodes that end at one step with a single ``tolist`` per
+        column. Every episode is checked before any is applied.
+        """
+        checked = []
+        for episode in zip(cells, nodes, rewards, attacked):
+            if not 1 <= len(episode[0]) <= self.horizon:
+                raise ValueError(
+                    f"an episode must have between 1 and horizon={self.horizon} steps, "
+                    f"got {len(episode[0])}"
+                )
+            checked.append(self._check_lists(*episode))
+        for episode in checked:
+            self._apply(*episode)
+        if checked:
+            self._invalidate()
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -493,9 +653,25 @@ class LCBT:
         if self.generator is not None and "generator_state" in state:
             self.generator.set_state(state["generator_state"])
         self._invalidate()
+        self._chosen = [{} for _ in range(self.horizon)]
+        self._hot = [{} for _ in range(self.horizon)]
+        self._root_key = (-1, -1)
 
 
 _EPISODE_KEYS = ("cell", "node", "reward", "attacked")
 # Up to this many queries, select() walks each in plain Python (cheaper than the tensor path's fixed
 # cost); larger batches use the vectorised path. Both give the same nodes (tested).
 _SCALAR_QUERIES = 8
+_INTEGER_DTYPES = (torch.int64, torch.int32, torch.int16, torch.uint8, torch.int8)
+# Representative actions of these dtypes are built in numpy (others go through torch).
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+# A cell with this many visited nodes of a tree is walked from interval bounds (_select_hot), and
+# at most _HOT_CELLS such cells are kept per tree (all dropped at once past it): bounds memory.
+_HOT_ENTRIES = 6
+_HOT_CELLS = 4096
+# At most this many cached choices per tree (they are dropped all at once past it): bounds memory.
+_CHOICE_CACHE = 1 << 16
+# Cost model of _select_many, in rough Python-operation units: the dense path's cost per tree level,
+# and the scalar walk's per visited (cell, node) entry.
+_DENSE_FIXED = 60
+_SCALAR_PER_ENTRY = 4

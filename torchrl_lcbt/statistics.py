@@ -16,6 +16,7 @@ import torch
 __all__ = ["SparseStatistics"]
 
 _NODE_BITS = 32
+_NO_SLOTS: list[int] = []
 
 
 class _TreeStatistics:
@@ -77,6 +78,30 @@ class SparseStatistics:
         else:
             tree.count[slot] = count
             tree.mean[slot] = mean
+
+    def increment(self, step: int, cell: int, node: int, value: float) -> tuple[int, float]:
+        """``T += 1``; ``Q_hat <- (1 - 1/T) Q_hat + value / T`` (spec, "Update"); returns both."""
+        tree = self._trees[step]
+        key = (cell << _NODE_BITS) | node
+        slot = tree.slot.get(key)
+        if slot is None:
+            mean = (1 - 1 / 1) * 0.0 + value / 1
+            tree.add(cell, node, 1, mean)
+            return 1, mean
+        count = tree.count[slot] + 1
+        mean = (1 - 1 / count) * tree.mean[slot] + value / count
+        tree.count[slot] = count
+        tree.mean[slot] = mean
+        return count, mean
+
+    def cell_slots(self, step: int, cell: int) -> tuple[list[int], array, array, array]:
+        """The slots of tree ``step``'s entries in ``cell`` and the ``node, count, mean`` columns."""
+        tree = self._trees[step]
+        return tree.by_cell.get(cell, _NO_SLOTS), tree.node, tree.count, tree.mean
+
+    def cell_size(self, step: int, cell: int) -> int:
+        """Number of nodes of tree ``step`` with statistics in ``cell``."""
+        return len(self._trees[step].by_cell.get(cell, _NO_SLOTS))
 
     def cell_entries(self, step: int, cell: int) -> dict[int, tuple[int, float]]:
         """``{node: (count, mean)}`` of tree ``step`` in one cell."""
