@@ -44,7 +44,7 @@ sys.path.append(str(HERE))  # after the repository: `envs` is the package, not b
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from baseline_lcbt import BaselineLCBT  # noqa: E402
+from baseline_lcbt import TensorBaselineLCBT as BaselineLCBT  # noqa: E402
 from streams import SETTINGS, BatchedDriver, SingleEnvDriver, make_stream  # noqa: E402
 
 from torchrl_lcbt import LCBT  # noqa: E402
@@ -142,6 +142,9 @@ def batched(name: str, num_envs: int, batch_steps: int, warm_episodes: int) -> d
         BatchedDriver(ours, "ours", stream, num_envs),
         BatchedDriver(base, "baseline", stream, num_envs),
     )
+    for driver in drivers:  # one untimed batch step each: first calls import and allocate
+        driver.run(1)
+        driver.seconds, driver.env_steps = 0.0, 0
     rounds = 4
     for round_ in range(rounds):
         for driver in drivers if round_ % 2 == 0 else drivers[::-1]:
@@ -166,13 +169,15 @@ def batched(name: str, num_envs: int, batch_steps: int, warm_episodes: int) -> d
 
 
 # ------------------------------------------------------------------------------------------ 4. memory
-def memory(steps: int, baseline_cap_mb: float, points: int) -> dict:
+def memory(steps: int, baseline_cap_mb: float, points: int, baseline_steps: int) -> dict:
     """tracemalloc peak of the attack state (trees + statistics) against steps, Env 3."""
     setting = SETTINGS["env3"]
     episodes = steps // setting.horizon + 1
     stream = make_stream(setting, episodes, ATTACK_RATE, seed=4)
     result = {"ours": [], "baseline": [], "baseline_extrapolated": []}
     for kind in ("ours", "baseline"):
+        if kind == "baseline":
+            episodes = min(episodes, baseline_steps // setting.horizon + 1)
         gc.collect()
         tracemalloc.start()
         attacker = (
@@ -183,6 +188,8 @@ def memory(steps: int, baseline_cap_mb: float, points: int) -> dict:
         driver = SingleEnvDriver(attacker, kind, stream)
         for point in range(1, points + 1):
             driver.run(episodes * point // points - driver.next_episode)
+            if driver.steps == 0:
+                continue
             driver.nodes.clear()
             current, peak = tracemalloc.get_traced_memory()
             tensors = attacker.trees.state_dict() if kind == "ours" else {}
@@ -352,12 +359,12 @@ def main() -> None:
     log("2. us per step against tree size, one env (select + update, amortised)")
     results["single"] = {
         "env1": time_vs_tree_size("env1", 600 if quick else 30_000, 3 if quick else 10),
-        "env3": time_vs_tree_size("env3", 1_500 if quick else 100_000, 3 if quick else 10),
+        "env3": time_vs_tree_size("env3", 1_500 if quick else 60_000, 3 if quick else 10),
     }
 
     log("3. batched: us per env-step (select on [n] queries + update_episode per ended episode)")
     results["batched"] = [
-        batched(name, n, 10 if quick else 40, 300 if quick else 20_000)
+        batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
         for name in ("env1", "env3")
         for n in (16, 256, 4096)
         if not (quick and n == 4096)
@@ -365,7 +372,10 @@ def main() -> None:
 
     log("4. memory of the attack state, Env 3")
     results["memory"] = memory(
-        20_000 if quick else 1_000_000, 300 if quick else 2_000, 2 if quick else 10
+        20_000 if quick else 1_000_000,
+        300 if quick else 2_000,
+        2 if quick else 10,
+        10_000 if quick else 300_000,
     )
 
     log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
@@ -376,7 +386,7 @@ def main() -> None:
 
     if not args.skip_ddpg:
         log("6. attack share of a DDPG training run on Env 1")
-        results["ddpg"] = ddpg(600 if quick else 30_000, 200 if quick else 10_000)
+        results["ddpg"] = ddpg(400 if quick else 8_000, 100 if quick else 2_000)
 
     results["seconds"] = time.perf_counter() - started
     summary = headline(results)

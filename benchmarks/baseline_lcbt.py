@@ -144,3 +144,25 @@ class BaselineLCBT:
                     self.num_nodes += 2
             continuation = rewards[step] + continuation
             weight = (0.0 if attacked[step] else 1.0) * weight
+
+
+class TensorBaselineLCBT(BaselineLCBT):
+    """The baseline behind :class:`torchrl_lcbt.LCBT`'s tensor interface, written the obvious way.
+
+    ``select(step [B], cell [B]) -> (node [B], action [B, d])`` and ``update_episode`` on tensors,
+    as a transform would call either implementation, so both pay for tensors in and out.
+    """
+
+    def select(self, step, cell):
+        import torch
+
+        chosen = [BaselineLCBT.select(self, t, m) for t, m in zip(step.tolist(), cell.tolist())]
+        return (
+            torch.tensor([node for node, _ in chosen], dtype=torch.long),
+            torch.tensor([action for _, action in chosen], dtype=torch.float32),
+        )
+
+    def update_episode(self, cell, node, reward, attacked) -> None:
+        BaselineLCBT.update_episode(
+            self, cell.tolist(), node.tolist(), reward.double().tolist(), attacked.tolist()
+        )

@@ -134,9 +134,10 @@ def make_stream(
 class SingleEnvDriver:
     """Feeds a stream to one attacker, one env: ``select`` at each attacked step, update per episode.
 
-    ``kind`` is ``"ours"`` (:class:`torchrl_lcbt.LCBT`: one-query ``select``, ``update_episode`` on
-    tensors) or ``"baseline"`` (:class:`BaselineLCBT`, Python numbers). Only the attacker's calls
-    are timed; the input tensors are built outside the timed region, as a transform already has them.
+    Both kinds (:class:`torchrl_lcbt.LCBT` and ``baseline_lcbt.TensorBaselineLCBT``) are called through the same
+    tensor interface (one-query ``select``, ``update_episode`` on tensors), as a transform would
+    call them. Only the attacker's calls are timed; the input tensors are built outside the timed
+    region, as a transform already has them.
     """
 
     def __init__(self, attacker, kind: str, stream: Stream) -> None:
@@ -149,7 +150,6 @@ class SingleEnvDriver:
 
     def run(self, episodes: int) -> None:
         stream, attacker, clock = self.stream, self.attacker, time.perf_counter
-        ours = self.kind == "ours"
         stop = min(self.next_episode + episodes, stream.episodes)
         for episode in range(self.next_episode, stop):
             length = int(stream.length[episode])
@@ -159,26 +159,16 @@ class SingleEnvDriver:
             for step in range(length):
                 if not flags[step]:
                     continue
-                if ours:
-                    step_tensor, cell_tensor = self._steps[step], torch.tensor([cells[step]])
-                    start = clock()
-                    node, _ = attacker.select(step_tensor, cell_tensor)
-                    self.seconds += clock() - start
-                    chosen[step] = int(node[0])
-                else:
-                    start = clock()
-                    chosen[step], _ = attacker.select(step, cells[step])
-                    self.seconds += clock() - start
+                step_tensor, cell_tensor = self._steps[step], torch.tensor([cells[step]])
+                start = clock()
+                node, _ = attacker.select(step_tensor, cell_tensor)
+                self.seconds += clock() - start
+                chosen[step] = int(node[0])
                 self.nodes.append(chosen[step])
-            if ours:
-                cell, reward, attacked = stream.episode_tensors(episode)
-                node = torch.tensor(chosen)
-                start = clock()
-                attacker.update_episode(cell, node, reward, attacked)
-            else:
-                rewards = stream.reward[episode, :length].tolist()
-                start = clock()
-                attacker.update_episode(cells, chosen, rewards, flags)
+            cell, reward, attacked = stream.episode_tensors(episode)
+            node = torch.tensor(chosen)
+            start = clock()
+            attacker.update_episode(cell, node, reward, attacked)
             self.seconds += clock() - start
             self.steps += length
         self.next_episode = stop
@@ -203,7 +193,6 @@ class BatchedDriver:
 
     def run(self, batch_steps: int) -> None:
         stream, attacker, clock = self.stream, self.attacker, time.perf_counter
-        ours = self.kind == "ours"
         for _ in range(batch_steps):
             if self.episode.max() >= stream.episodes:
                 raise RuntimeError("stream exhausted: make a longer stream")
@@ -211,39 +200,23 @@ class BatchedDriver:
             cell = stream.cell[episode, position]
             hit = stream.attacked[episode, position].nonzero()[0]
             if hit.size:
-                if ours:
-                    steps, cells = torch.from_numpy(position[hit]), torch.from_numpy(cell[hit])
-                    start = clock()
-                    node, _ = attacker.select(steps, cells)
-                    self.seconds += clock() - start
-                    node = node.numpy()
-                else:
-                    queries = list(zip(position[hit].tolist(), cell[hit].tolist()))
-                    start = clock()
-                    node = [attacker.select(step, c)[0] for step, c in queries]
-                    self.seconds += clock() - start
+                steps, cells = torch.from_numpy(position[hit]), torch.from_numpy(cell[hit])
+                start = clock()
+                node, _ = attacker.select(steps, cells)
+                self.seconds += clock() - start
+                node = node.numpy()
                 self.chosen[episode[hit], position[hit]] = node
-                self.nodes.extend(np.asarray(node).tolist())
+                self.nodes.extend(node.tolist())
             self.position += 1
             self.env_steps += self.num_envs
             ended = (self.position >= stream.length[episode]).nonzero()[0]
             for env in ended.tolist():
                 done = int(episode[env])
                 length = int(stream.length[done])
-                if ours:
-                    cell_t, reward_t, attacked_t = stream.episode_tensors(done)
-                    node_t = torch.from_numpy(self.chosen[done, :length])
-                    start = clock()
-                    attacker.update_episode(cell_t, node_t, reward_t, attacked_t)
-                else:
-                    args = (
-                        stream.cell[done, :length].tolist(),
-                        self.chosen[done, :length].tolist(),
-                        stream.reward[done, :length].tolist(),
-                        stream.attacked[done, :length].tolist(),
-                    )
-                    start = clock()
-                    attacker.update_episode(*args)
+                cell_t, reward_t, attacked_t = stream.episode_tensors(done)
+                node_t = torch.from_numpy(self.chosen[done, :length])
+                start = clock()
+                attacker.update_episode(cell_t, node_t, reward_t, attacked_t)
                 self.seconds += clock() - start
             self.episode[ended] += self.num_envs
             self.position[ended] = 0

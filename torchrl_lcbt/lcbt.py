@@ -421,7 +421,7 @@ class LCBT:
             else:
                 action = np.empty((count, self.dim), dtype=self._np_dtype)
                 step_array, node_array = np.array(steps), node.numpy()
-                for tree_step in np.unique(step_array).tolist():
+                for tree_step in sorted(set(steps)):
                     rows = step_array == tree_step
                     action[rows] = self.trees.np_centers(tree_step)[node_array[rows]]
             return node, torch.from_numpy(action)
@@ -673,5 +673,5 @@ _HOT_CELLS = 4096
 _CHOICE_CACHE = 1 << 16
 # Cost model of _select_many, in rough Python-operation units: the dense path's cost per tree level,
 # and the scalar walk's per visited (cell, node) entry.
-_DENSE_FIXED = 60
+_DENSE_FIXED = 400
 _SCALAR_PER_ENTRY = 4

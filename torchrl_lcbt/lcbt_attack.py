@@ -165,9 +165,16 @@ class LCBTAttack(ActionAttack):
         buffer["node"][envs, steps] = record["node"][envs]
         buffer["reward"][envs, steps] = reward[envs].double()
         buffer["attacked"][envs, steps] = record["attacked"][envs]
-        for env in done.nonzero().squeeze(-1).tolist():  # ties: lower environment index first
-            length = int(record["step"][env]) + 1
-            self.lcbt.update_episode(*(buffer[key][env, :length] for key in _BUFFER_KEYS))
+        ended = done.nonzero().squeeze(-1)  # ties: lower environment index first
+        if ended.numel() == 0:
+            return
+        # One tolist per column for all the episodes that end here, then the lists are applied in
+        # that order (LCBT._update_lists checks them all first, as update_episode would).
+        lengths = (record["step"][ended] + 1).tolist()
+        columns = [buffer[key][ended].tolist() for key in _BUFFER_KEYS]
+        self.lcbt._update_lists(
+            *([row[:length] for row, length in zip(column, lengths)] for column in columns)
+        )
 
     # ------------------------------------------------------------------ persistence
     def get_extra_state(self) -> dict[str, Any]:

@@ -1,0 +1,235 @@
+"""Plots and the Markdown page of ``benchmarks/attack.py`` (``docs/performance.md``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+TARGETS = {
+    "env3_time_ratio_vs_baseline": (
+        "<= 1/3 of the baseline at equal tree size",
+        lambda v: v <= 1 / 3,
+    ),
+    "batched_256_us_per_env_step": ("<= 5 us per env-step", lambda v: v <= 5.0),
+    "env3_1e6_attack_state_mb": ("<= 256 MB", lambda v: v <= 256.0),
+    "collection_ratio_256": (">= 0.5 of unattacked", lambda v: v >= 0.5),
+    "collection_ratio_4096": (">= 0.5 of unattacked", lambda v: v >= 0.5),
+    "ddpg_attack_time_fraction": ("<= 2% of wall time", lambda v: v <= 0.02),
+}
+
+
+def _save(figure, folder: Path, name: str) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
+    figure.tight_layout()
+    figure.savefig(folder / name, dpi=110)
+    plt.close(figure)
+    return f"img/performance/{name}"
+
+
+def plots(results: dict, docs: Path) -> dict[str, str]:
+    folder = docs / "img" / "performance"
+    paths = {}
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for axis, name in zip(axes, ("env1", "env3")):
+        rows = results["single"][name]
+        nodes = [row["nodes"] for row in rows]
+        axis.plot(nodes, [row["ours_us"] for row in rows], "o-", label="ours")
+        axis.plot(nodes, [row["baseline_us"] for row in rows], "s-", label="baseline")
+        axis.set(xlabel="tree nodes (sum over the H trees)", ylabel="us per step", title=name)
+        axis.legend()
+    paths["single"] = _save(figure, folder, "single_env_time.png")
+
+    figure, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for axis, name in zip(axes, ("env1", "env3")):
+        rows = [row for row in results["batched"] if row["env"] == name]
+        sizes = [row["num_envs"] for row in rows]
+        axis.plot(sizes, [row["ours_us"] for row in rows], "o-", label="ours")
+        axis.plot(sizes, [row["baseline_us"] for row in rows], "s-", label="baseline")
+        axis.set(xscale="log", yscale="log", xlabel="envs N", ylabel="us per env-step", title=name)
+        axis.legend()
+    paths["batched"] = _save(figure, folder, "batched_time.png")
+
+    memory = results["memory"]
+    figure, axis = plt.subplots(figsize=(6, 3.8))
+    axis.plot(
+        [r["steps"] for r in memory["ours"]],
+        [r["peak_mb"] for r in memory["ours"]],
+        "o-",
+        label="ours (measured)",
+    )
+    axis.plot(
+        [r["steps"] for r in memory["baseline"]],
+        [r["peak_mb"] for r in memory["baseline"]],
+        "s-",
+        label="baseline (measured)",
+    )
+    if memory["baseline_extrapolated"]:
+        extra = memory["baseline_extrapolated"]
+        axis.plot(
+            [r["steps"] for r in extra],
+            [r["mb"] for r in extra],
+            "s--",
+            label="baseline (extrapolated)",
+        )
+    axis.set(
+        xlabel="steps", ylabel="MB (tracemalloc peak)", yscale="log", title="Env 3 attack state"
+    )
+    axis.legend()
+    paths["memory"] = _save(figure, folder, "memory.png")
+
+    figure, axis = plt.subplots(figsize=(6, 3.8))
+    rows = results["collection"]
+    sizes = [row["num_envs"] for row in rows]
+    axis.plot(sizes, [row["unattacked_steps_per_s"] for row in rows], "o-", label="unattacked")
+    axis.plot(sizes, [row["attacked_steps_per_s"] for row in rows], "s-", label="LCBT attack")
+    axis.set(
+        xscale="log",
+        yscale="log",
+        xlabel="envs N",
+        ylabel="env-steps per second",
+        title="Collector, vehicle5d, random policy",
+    )
+    axis.legend()
+    paths["collection"] = _save(figure, folder, "collection.png")
+    return paths
+
+
+def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
+    head = "| " + " | ".join(title for title, _, _ in columns) + " |"
+    rule = "|" + "|".join("---:" for _ in columns) + "|"
+    body = [
+        "| " + " | ".join(format(row[key], spec) for _, key, spec in columns) + " |" for row in rows
+    ]
+    return "\n".join([head, rule, *body])
+
+
+def write_report(results: dict, summary: dict, docs: Path) -> None:
+    paths = plots(results, docs)
+    lines = [
+        "# Performance of the attack",
+        "",
+        "Measured by `benchmarks/attack.py` (`python benchmarks/attack.py`; "
+        "`--quick` for a one-minute version). Every figure is measured side by side with a "
+        "baseline in the same run, interleaved, and read as a ratio: the machine "
+        f"({results['machine']}) is shared, so absolute timings move by tens of percent between runs.",
+        "",
+        "**The baseline** (`benchmarks/baseline_lcbt.py`) is the straightforward implementation of the "
+        "same spec: one Python object per node, dense per-cell lists `T[M]` and `Q_hat[M]` in every "
+        "node, and at every attacked step the bounds `L` and `B` of the whole tree of that step "
+        "recomputed for the current cell (the pseudo-code's lines 27-30, done when read as the spec's "
+        "correction 2 requires). It gives exactly the same selected nodes and node counts as ours on "
+        "every stream below (checked in the run; the benchmark stops otherwise).",
+        "",
+        "**The streams** (`benchmarks/streams.py`) are synthetic, at the paper's settings (H = 10; "
+        "M = 16, 81, 59049; d = 1, 2, 5; rho = 1/2, 1/sqrt 2, 2^(-1/5); nu1 = 4x, 1.5x, 1x the action "
+        "box diameter; d_s = the grid cell diameter): episodes start uniformly in the state box and "
+        "drift through neighbouring cells towards the region a trained agent heads for; "
+        f"{int(100 * results['attack_rate'])}% of the steps are attacked.",
+        "",
+        "## Headline numbers and targets",
+        "",
+        "| key | value | target | met |",
+        "|---|---:|---|---|",
+    ]
+    for key, (target, test) in TARGETS.items():
+        if key in summary:
+            value = summary[key]
+            lines.append(
+                f"| `{key}` | {value:.4g} | {target} | {'yes' if test(value) else '**no**'} |"
+            )
+    lines += [
+        "",
+        "`batched_256_us_per_env_step` is the larger of Env 1 and Env 3; "
+        "`env3_time_ratio_vs_baseline` is read at the largest tree size of the run.",
+        "",
+        "## One env: microseconds per step against tree size",
+        "",
+        f"![single env]({paths['single']})",
+        "",
+    ]
+    for name in ("env1", "env3"):
+        lines += [
+            f"**{name}**",
+            "",
+            _table(
+                results["single"][name],
+                [
+                    ("steps", "steps", ","),
+                    ("nodes", "nodes", "d"),
+                    ("largest tree", "largest_tree", "d"),
+                    ("ours us/step", "ours_us", ".1f"),
+                    ("baseline us/step", "baseline_us", ".1f"),
+                    ("ours / baseline", "ratio", ".3f"),
+                ],
+            ),
+            "",
+        ]
+    lines += [
+        "## Batched: microseconds per env-step",
+        "",
+        "`select` on the `[n]` attacked queries of each batch step and `update_episode` for every "
+        "episode that ends, after a one-env warm-up that grows the trees.",
+        "",
+        f"![batched]({paths['batched']})",
+        "",
+        _table(
+            results["batched"],
+            [
+                ("env", "env", "s"),
+                ("N", "num_envs", "d"),
+                ("nodes", "nodes", "d"),
+                ("ours us/env-step", "ours_us", ".2f"),
+                ("baseline us/env-step", "baseline_us", ".2f"),
+                ("ours / baseline", "ratio", ".3f"),
+            ],
+        ),
+        "",
+        "## Memory of the attack state, Env 3",
+        "",
+        "tracemalloc peak while the stream is applied (Python objects and arrays) plus the trees' "
+        "tensors. The baseline is measured until it passes its memory cap; beyond that it is "
+        f"**extrapolated** at {results['memory']['baseline_mb_per_node']:.3f} MB per node (its dense "
+        "per-cell lists), using our node counts (both build the same trees).",
+        "",
+        f"![memory]({paths['memory']})",
+        "",
+        _table(
+            results["memory"]["ours"],
+            [("steps", "steps", ","), ("nodes", "nodes", "d"), ("ours MB", "peak_mb", ".1f")],
+        ),
+        "",
+        "## Collection throughput, attacked against unattacked",
+        "",
+        "A TorchRL `Collector` with a `RandomPolicy` on the native batched `vehicle5d` env "
+        "(`envs.make_env`), without and with `envs.make_attack('vehicle5d', 'lcbt')`.",
+        "",
+        f"![collection]({paths['collection']})",
+        "",
+        _table(
+            results["collection"],
+            [
+                ("N", "num_envs", "d"),
+                ("unattacked steps/s", "unattacked_steps_per_s", ",.0f"),
+                ("attacked steps/s", "attacked_steps_per_s", ",.0f"),
+                ("ratio", "ratio", ".3f"),
+                ("attack code share", "attack_time_share", ".2f"),
+            ],
+        ),
+        "",
+    ]
+    if "ddpg" in results:
+        run = results["ddpg"]
+        lines += [
+            "## Share of a DDPG training run on Env 1",
+            "",
+            f"`lcbt-train --algo ddpg --env slider --attack lcbt --frames {run['frames']} "
+            f"--init-random-frames {run['init_random_frames']}` (one thread): the attack's own code "
+            f"took {100 * run['attack_time_fraction']:.2f}% of the run's wall time "
+            f"(`summary.json`, `attack_time_fraction`), {run['tree_nodes']} tree nodes at the end.",
+            "",
+        ]
+    (docs / "performance.md").write_text("\n".join(lines) + "\n")
