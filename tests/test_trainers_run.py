@@ -18,7 +18,8 @@ from trainers.builders import (
     make_train_env,
 )
 from trainers.config import Config, resolve
-from trainers.run import RunMonitor, resume_config, train
+from trainers.monitor import RunMonitor
+from trainers.run import resume_config, train
 
 torch.set_num_threads(1)
 
@@ -29,15 +30,15 @@ def _no_network(monkeypatch):
 
 
 def tiny(tmp_path, name: str = "run", **overrides) -> Config:
-    """A run of a few seconds: small networks, 300 steps, small evaluations."""
+    """A run of a few seconds: small networks, 200 steps, small evaluations."""
     settings = dict(
-        frames=300,
+        frames=200,
         init_random_frames=100,
         frames_per_batch=50,
         hidden=(16, 16),
         batch_size=16,
         log_interval=50,
-        eval_interval=150,
+        eval_interval=100,
         eval_episodes=5,
         similarity_steps=200,
         interval_similarity_steps=100,
@@ -85,7 +86,7 @@ def test_trainers_smoke_run_records_consistent_metrics(tmp_path, algo, attack):
 
     assert SUMMARY_KEYS <= set(summary)
     assert json.loads((run_dir / "summary.json").read_text()) == summary
-    assert summary["frames"] == 300 and summary["episodes"] > 0
+    assert summary["frames"] == 200 and summary["episodes"] > 0
     assert 0 <= summary["attack_cost"] <= summary["attack_loss"]
     assert 0.0 <= summary["similarity"] <= 1.0
     assert 0.0 <= summary["attack_time_fraction"] < 1.0
@@ -104,7 +105,7 @@ def test_trainers_smoke_run_records_consistent_metrics(tmp_path, algo, attack):
         if row["attack/rate"] not in ("", "nan"):
             assert 0.0 <= float(row["attack/rate"]) <= 1.0
     similarities = [float(row["eval/similarity"]) for row in rows if row["eval/similarity"]]
-    assert len(similarities) == 2  # at 150 steps and at the end
+    assert len(similarities) == 2  # at 100 steps and at the end
     assert all(0.0 <= value <= 1.0 for value in similarities)
     assert [int(row["frames"]) for row in rows] == sorted(int(row["frames"]) for row in rows)
     assert json.loads((run_dir / "config.json").read_text())["algo"] == algo
@@ -163,7 +164,8 @@ def _interrupt_after_saves(monkeypatch, count: int) -> None:
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("ppo", marks=pytest.mark.slow)])
 def test_trainers_resume_continues_killed_run_exactly(tmp_path, monkeypatch, algo):
     """A run killed after a checkpoint and resumed records what an uninterrupted run records."""
-    kwargs = dict(algo=algo, attack="lcbt", init_random_frames=0 if algo == "ppo" else 100)
+    kwargs = dict(algo=algo, attack="lcbt", frames=300, eval_interval=150)
+    kwargs["init_random_frames"] = 0 if algo == "ppo" else 100
     straight = train(tiny(tmp_path, "straight", **kwargs))
 
     with monkeypatch.context() as patch:
@@ -196,7 +198,7 @@ def test_trainers_resume_continues_killed_run_exactly(tmp_path, monkeypatch, alg
 @pytest.mark.slow
 def test_trainers_train_target_then_attack_with_it(tmp_path):
     """--train-target saves a policy file that --target accepts as the attack's target policy."""
-    first = train(tiny(tmp_path, "target", env="vehicle2d", train_target=True, frames=200))
+    first = train(tiny(tmp_path, "target", env="vehicle2d", train_target=True))
     assert (tmp_path / "target" / "target_policy.pt").is_file()
     assert first["target_policy"] == str(tmp_path / "target" / "target_policy.pt")
     summary = train(
@@ -206,7 +208,6 @@ def test_trainers_train_target_then_attack_with_it(tmp_path):
             env="vehicle2d",
             attack="oracle",
             target=first["target_policy"],
-            frames=200,
         )
     )
     assert 0 < summary["attack_cost"] <= summary["attack_loss"]
@@ -216,4 +217,4 @@ def test_trainers_train_target_then_attack_with_it(tmp_path):
 def test_trainers_batched_envs_and_wandb_logger(tmp_path):
     """Several envs per collector and the wandb logger (disabled here: no network) also work."""
     summary = train(tiny(tmp_path, algo="td3", attack="lcbt", num_envs=2, logger="wandb"))
-    assert summary["frames"] == 300 and 0 < summary["attack_cost"] <= summary["attack_loss"]
+    assert summary["frames"] == 200 and 0 < summary["attack_cost"] <= summary["attack_loss"]

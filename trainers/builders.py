@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Sequence
 
 import torch
@@ -23,6 +24,7 @@ from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
 from torchrl.trainers import ReplayBufferTrainer, Trainer
 
+from envs import settings
 from torchrl_lcbt import TargetActionSet
 from trainers.config import Config, attack_overrides, target_norm
 
@@ -59,8 +61,6 @@ def make_base_env(
     seed: int | None = None,
 ) -> EnvBase:
     """The paper's environment ``config.env`` (no attack), from ``envs.settings.make_env``."""
-    from envs import settings
-
     return settings.make_env(
         config.env,
         batch_size=tuple(batch_size),
@@ -76,8 +76,6 @@ def make_attack(config: Config, target: TensorDictModule | None) -> Transform | 
     ``target`` replaces the environment's own target policy (``--target``); the config's attack
     fields that are set (``--radius``, ``--rho``, ...) override the paper's values.
     """
-    from envs import settings
-
     return settings.make_attack(
         config.env, config.attack, algo=config.algo, target=target, **attack_overrides(config)
     )
@@ -89,8 +87,6 @@ def make_target_set(config: Config, target: TensorDictModule | None) -> TargetAc
     ``target`` (a ``--target`` policy) or else the env's analytic target policy, with the
     attack's radius and norm (``--radius``, ``--norm`` or the paper's).
     """
-    from envs import settings
-
     paper = settings.get_settings(config.env)
     policy = settings.make_target_policy(config.env) if target is None else target
     radius = paper.radius if config.radius is None else config.radius
@@ -275,8 +271,6 @@ def make_logger(config: Config, run_dir, run_id: str) -> Logger | None:
 
     ``run_id`` names the wandb run so that ``--resume`` appends to it.
     """
-    import os
-
     if config.logger == "none":
         return None
     if config.logger == "csv":

@@ -58,7 +58,7 @@ def load_target_policy(path: str | Path, env: EnvBase) -> TensorDictSequential:
         raise ConfigError(f"--target {path}: no such file")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # noqa: BLE001 - any unreadable file gets the same one-line error
+    except Exception as err:  # any unreadable file gets the same one-line error
         first_line = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise ConfigError(f"--target {path} is not a policy file ({first_line})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
