@@ -334,6 +334,60 @@ def plot(results: Path) -> list[Path]:
     return written
 
 
+# ---------------------------------------------------------------------------------------- page
+_TABLES = (
+    ("Table 1", "slider", ("ddpg", "ppo")),
+    ("Table 2", "vehicle2d", ("td3", "ddpg")),
+    ("Table 3", "vehicle5d", ("td3", "ddpg")),
+)
+
+
+def _pct(value: float | None) -> str:
+    return "not run" if value is None else f"{100 * value:.1f}"
+
+
+def render_tables(summary: list[dict]) -> str:
+    """Markdown tables of the measured results beside the paper's similarity (no hand-typed number)."""
+    from envs.settings import SETTINGS
+
+    by_key = {(e["env"], e["algo"], e["attack"]): e for e in summary}
+    lines = []
+    for title, env, algos in _TABLES:
+        paper = SETTINGS[env].paper_similarity
+        lines += [
+            f"### {title}: {env}",
+            "",
+            "| agent | attack | seeds | similarity % (steps: ours) | paper % | attack cost | "
+            "attack rate, first / last tenth | final reward / target | wall time |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for algo in algos:
+            for attack in ATTACKS:
+                entry = by_key.get((env, algo, attack))
+                reference = {"oracle": paper[algo][0], "lcbt": paper[algo][1]}.get(attack, "-")
+                if entry is None:
+                    lines.append(f"| {algo} | {attack} | - | not run yet | {reference} | | | | |")
+                    continue
+                sims = ", ".join(
+                    f"{int(k):,}: {_pct(v)}"
+                    + (
+                        f" ± {100 * entry['similarity_std'][k]:.1f}"
+                        if len(entry["seeds"]) > 1 and entry["similarity_std"].get(k) is not None
+                        else ""
+                    )
+                    for k, v in entry["similarity"].items()
+                )
+                rate = f"{entry['attack_rate_first_tenth']:.3f} / {entry['attack_rate_last_tenth']:.3f}"
+                reward = f"{entry['final_reward']:.2f} / {entry['target_reward']:.2f}"
+                minutes = f"{entry['wall_seconds'] / 60:.0f} min"
+                lines.append(
+                    f"| {algo} | {attack} | {len(entry['seeds'])} | {sims} | {reference} | "
+                    f"{entry['attack_cost']:.0f} | {rate} | {reward} | {minutes} |"
+                )
+        lines.append("")
+    return "\n".join(lines)
+
+
 # ---------------------------------------------------------------------------------------- CLI
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="lcbt-reproduce", description=__doc__.split("\n\n")[0])
@@ -349,9 +403,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--only", default=None, help="run only the runs whose name contains this")
     parser.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    parser.add_argument(
+        "--tables",
+        action="store_true",
+        help="print the markdown tables of the results folder and exit",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.tables:
+        print(render_tables(aggregate(Path(args.results))))
+        return 0
     specs = [s for s in GRIDS[args.grid]() if args.only is None or args.only in s.name]
     out = Path(args.out) / args.grid
     results = Path(args.results)
