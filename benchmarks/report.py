@@ -232,4 +232,7 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
             f"(`summary.json`, `attack_time_fraction`), {run['tree_nodes']} tree nodes at the end.",
             "",
         ]
+    limits = Path(__file__).with_name("performance_limits.md")
+    if limits.exists():  # the hand-written analysis of the missed targets
+        lines.append(limits.read_text())
     (docs / "performance.md").write_text("\n".join(lines) + "\n")
