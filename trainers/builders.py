@@ -11,6 +11,7 @@ import dataclasses
 import math
 import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
@@ -266,7 +267,7 @@ def make_on_policy_buffer(config: Config) -> TensorDictReplayBuffer:
 
 
 # --------------------------------------------------------------------------------------- logging
-def make_logger(config: Config, run_dir, run_id: str) -> Logger | None:
+def make_logger(config: Config, run_dir: Path, run_id: str) -> Logger | None:
     """TorchRL's ``WandbLogger`` (offline unless ``WANDB_MODE`` is set) or ``CSVLogger``, or None.
 
     ``run_id`` names the wandb run so that ``--resume`` appends to it.

@@ -65,7 +65,7 @@ class Config:
     seed: int = 0
     """The one seed: torch, numpy, python, the training, evaluation and similarity environments."""
     target: str | None = None
-    """A policy file saved by --train-target, used as the attack's target policy instead of the env's."""
+    """A policy file saved by --train-target: target of the attack and of the similarity (default: env's)."""
     train_target: bool = False
     """Train a target policy on the constrained env (no attack) and save it as target_policy.pt."""
 
@@ -94,8 +94,8 @@ class Config:
     """Save a checkpoint every this many environment steps (and at the end)."""
     progress_bar: bool = True
     """Show a tqdm bar with reward, similarity and attack rate."""
-    num_threads: int | None = None
-    """torch.set_num_threads (default: leave torch's choice)."""
+    num_threads: int = 1
+    """torch.set_num_threads; 1 is fastest for these small networks and lets runs share cores (0: torch's choice)."""
     device: str = "cpu"
     """Torch device of the networks and environments."""
 
@@ -105,8 +105,7 @@ class Config:
     frames_per_batch: int | None = None
     """Steps collected between two rounds of updates (default: 100; PPO's "update every 100 steps")."""
     init_random_frames: int | None = None
-    """Uniformly random steps before learning starts (default: DDPG 10000; TD3 2000 vehicle2d and
-    slider, 500 vehicle5d; PPO 0)."""
+    """Uniformly random steps before learning starts (default: DDPG 10000, TD3 2000 or 500 on vehicle5d, PPO 0)."""
 
     # --- networks and optimisation ------------------------------------------------------------------
     hidden: tuple[int, ...] | None = None
@@ -225,6 +224,8 @@ def validate(config: Config) -> None:
     positive += ["eval_episodes", "similarity_steps", "interval_similarity_steps", "ppo_epochs"]
     positive += ["similarity_envs", "policy_delay", "expl_noise_decay_every"]
     positive += ["action_std_decay_every"]
+    if config.num_threads < 0:
+        raise ConfigError(f"--num-threads must be >= 0, got {config.num_threads}")
     for name in positive:
         if getattr(config, name) <= 0:
             raise ConfigError(
@@ -242,8 +243,6 @@ def validate(config: Config) -> None:
         )
     if config.train_target and config.target is not None:
         raise ConfigError("--train-target and --target exclude each other (train or load a target)")
-    if config.target is not None and config.attack == "none":
-        raise ConfigError("--target is the attack's target policy; pass --attack oracle or lcbt")
 
 
 def resolve(config: Config) -> Config:
@@ -261,6 +260,8 @@ def resolve(config: Config) -> Config:
         random_frames = {"ddpg": 10_000, "td3": _TD3_RANDOM_FRAMES[env], "ppo": 0}[algo]
     resolved = dataclasses.replace(
         config,
+        # absolute, so that a resumed run finds the same file from any working directory
+        target=None if config.target is None else str(Path(config.target).absolute()),
         frames=frames,
         frames_per_batch=_default(config.frames_per_batch, 100),
         init_random_frames=random_frames,

@@ -3,6 +3,17 @@
 The training loop is TorchRL's :class:`~torchrl.trainers.Trainer` (``DDPGTrainer``, ``TD3Trainer``
 or ``PPOTrainer``, built by the algorithm files); :class:`~trainers.monitor.RunMonitor` adds, as
 trainer hooks, what the paper's experiments record and the checkpoints.
+
+Where TorchRL's trainers did not fit, and what replaces that part:
+
+- their metric logging, progress bar and checkpoint files are switched off: they log un-namespaced
+  names (``r_training``...), and their checkpoint (the deprecated ``CKPT_BACKEND`` path) leaves out
+  the collector's pending step and the environment's state, so a resumed attacked run would lose or
+  double-count attack statistics. ``RunMonitor`` logs ``train/``, ``attack/``, ``eval/``, ``time/``
+  and writes its own atomic checkpoint around ``trainer.state_dict()``;
+- ``DDPGTrainer``/``TD3Trainer`` fill their replay buffer only once the random warm-up is over;
+  :func:`trainers.builders.attach_replay_buffer` fills it from the first step;
+- ``TD3Trainer`` soft-updates the target networks at every critic step (Fujimoto: at actor steps).
 """
 
 from __future__ import annotations
@@ -140,7 +151,7 @@ def train(config: Config) -> dict[str, Any]:
         id_file.write_text(uuid.uuid4().hex[:12])
 
     # 2. build: environment with attack, agent, collector, TorchRL trainer
-    if config.num_threads is not None:
+    if config.num_threads > 0:
         torch.set_num_threads(config.num_threads)
     seed_everything(config.seed)
     attack = make_attack(config, target_policy)
