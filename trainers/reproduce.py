@@ -223,6 +223,7 @@ def run_results(spec: RunSpec, run_dir: Path, frames: int | None = None) -> dict
         "attack/tree_nodes",
         "attack/episodes",
         "eval/similarity",
+        "eval/reward",
     )
     curves = {key: [row.get(key) for row in rows] for key in curve_keys}
     return {
@@ -311,7 +312,22 @@ def plot(results: Path) -> list[Path]:
         for run in members:
             curves = run["curves"]
             label = f"{run['attack']} (seed {run['seed']})"
-            reward_ax.plot(curves["frames"], curves["train/episode_reward"], label=label, lw=1)
+            line = reward_ax.plot(
+                curves["frames"],
+                curves["train/episode_reward"],
+                lw=0.8,
+                alpha=0.6,
+                label=f"{label}, training",
+            )[0]
+            evals = [
+                (x, y)
+                for x, y in zip(curves["frames"], curves.get("eval/reward", []))
+                if y is not None
+            ]
+            if evals:
+                reward_ax.plot(
+                    *zip(*evals), "o-", color=line.get_color(), label=f"{label}, evaluation"
+                )
             if run["attack"] != "none":
                 cost_ax.plot(curves["frames"], curves["attack/cost"], label=label)
             if run["attack"] == "lcbt":
@@ -324,6 +340,7 @@ def plot(results: Path) -> list[Path]:
         nodes_ax.set(title="LCBT tree nodes (all H trees)", xlabel="episodes")
         for ax in (reward_ax, cost_ax, nodes_ax):
             ax.grid(alpha=0.3)
+            ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7)
         fig.tight_layout()
