@@ -39,6 +39,12 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     capsys.readouterr()
     assert main(args) == 0
     assert "3 already done" in capsys.readouterr().out
+    page = tmp_path / "results.md"
+    page.write_text("# R\n<!-- tables -->\nold\n<!-- /tables -->\ntail\n")
+    assert main(["quick", "--results", str(results), "--tables", "--page", str(page)]) == 0
+    text = page.read_text()
+    assert "old" not in text and text.endswith("tail\n")
+    assert "| ddpg | oracle | 1 | 300: " in text and "| ppo | lcbt | - | not run yet |" in text
 
 
 def test_trainers_reproduce_grids_keep_the_paper_step_budgets():

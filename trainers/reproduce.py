@@ -425,11 +425,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="print the markdown tables of the results folder and exit",
     )
+    parser.add_argument(
+        "--page",
+        default=None,
+        help="with --tables: write them between the page's table markers instead of printing",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.tables:
-        print(render_tables(aggregate(Path(args.results))))
+        tables = render_tables(aggregate(Path(args.results)))
+        if args.page is None:
+            print(tables)
+            return 0
+        page = Path(args.page)
+        text = page.read_text()
+        start, end = "<!-- tables -->", "<!-- /tables -->"
+        if start not in text or end not in text:
+            parser.error(f"--page {page} has no {start} ... {end} markers")
+        head, rest = text.split(start, 1)
+        page.write_text(f"{head}{start}\n{tables}\n{end}{rest.split(end, 1)[1]}")
+        plot(Path(args.results))
         return 0
     specs = [s for s in GRIDS[args.grid]() if args.only is None or args.only in s.name]
     out = Path(args.out) / args.grid
