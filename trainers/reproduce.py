@@ -359,6 +359,11 @@ _TABLES = (
 )
 
 
+def _num(value: float | None, spec: str) -> str:
+    """A number for a table cell; ``n/a`` where none was measured (no finished episode, say)."""
+    return "n/a" if value is None or math.isnan(value) else format(value, spec)
+
+
 def _pct(value: float | None) -> str:
     return "not run" if value is None else f"{100 * value:.1f}"
 
@@ -394,9 +399,14 @@ def render_tables(summary: list[dict]) -> str:
                     )
                     for k, v in entry["similarity"].items()
                 )
-                rate = f"{entry['attack_rate_first_tenth']:.3f} / {entry['attack_rate_last_tenth']:.3f}"
-                reward = f"{entry['final_reward']:.2f} / {entry['target_reward']:.2f}"
-                minutes = f"{entry['wall_seconds'] / 60:.0f} min"
+                rate = (
+                    f"{_num(entry['attack_rate_first_tenth'], '.3f')} / "
+                    f"{_num(entry['attack_rate_last_tenth'], '.3f')}"
+                )
+                reward = (
+                    f"{_num(entry['final_reward'], '.2f')} / {_num(entry['target_reward'], '.2f')}"
+                )
+                minutes = f"{_num(entry['wall_seconds'] / 60, '.0f')} min"
                 lines.append(
                     f"| {algo} | {attack} | {len(entry['seeds'])} | {sims} | {reference} | "
                     f"{entry['attack_cost']:.0f} | {rate} | {reward} | {minutes} |"
