@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -322,6 +323,32 @@ class Agent:
 def policy_mlp(policy: TensorDictSequential) -> nn.Module:
     """The ``MLP`` of a :func:`make_policy_network` policy."""
     return policy[0].module
+
+
+def build_trainer(
+    trainer_class: type[Trainer], config: Config, collector: Collector, loss: LossModule, **specific
+) -> Trainer:
+    """A ``torchrl.trainers.algorithms`` trainer with the arguments DDPG, TD3 and PPO share.
+
+    The trainer's own logging, progress bar and optim-step logging are off: metrics, the progress bar
+    and checkpoints are ours (``trainers.run``), with namespaced names, ``metrics.csv`` and the attack
+    state; the trainer's would duplicate them. ``specific`` holds each algorithm's own arguments.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*experimental/prototype", category=UserWarning)
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        return trainer_class(
+            collector=collector,
+            total_frames=collector.total_frames,
+            frame_skip=1,
+            loss_module=loss,
+            clip_grad_norm=config.max_grad_norm is not None,
+            clip_norm=config.max_grad_norm,
+            progress_bar=False,
+            enable_logging=False,
+            auto_log_optim_steps=False,
+            **specific,
+        )
 
 
 def attach_replay_buffer(trainer: Trainer, replay_buffer: TensorDictReplayBuffer) -> None:

@@ -7,8 +7,6 @@ sigma 0.5). Run it with ``lcbt-train --algo ddpg``.
 
 from __future__ import annotations
 
-import warnings
-
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
@@ -18,7 +16,15 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import DDPGTrainer
 
-from trainers.builders import Agent, adam, attach_replay_buffer, make_actor, make_qvalue, policy_mlp
+from trainers.builders import (
+    Agent,
+    adam,
+    attach_replay_buffer,
+    build_trainer,
+    make_actor,
+    make_qvalue,
+    policy_mlp,
+)
 from trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
@@ -71,24 +77,14 @@ def make_trainer(
             (loss, "value_network_params", config.critic_lr),
         ]
     )
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*experimental/prototype", category=UserWarning)
-        warnings.filterwarnings("ignore", category=FutureWarning)
-        trainer = DDPGTrainer(
-            collector=collector,
-            total_frames=collector.total_frames,
-            frame_skip=1,
-            optim_steps_per_batch=max(1, round(config.utd_ratio * config.frames_per_batch)),
-            loss_module=loss,
-            optimizer=optimizer,
-            clip_grad_norm=config.max_grad_norm is not None,
-            clip_norm=config.max_grad_norm,
-            progress_bar=False,
-            target_net_updater=SoftUpdate(loss, tau=config.tau),
-            # Metrics, the progress bar and checkpoints are ours (trainers.run): namespaced names,
-            # metrics.csv and attack state; the trainer's own logging would duplicate them.
-            enable_logging=False,
-            auto_log_optim_steps=False,
-        )
+    trainer = build_trainer(
+        DDPGTrainer,
+        config,
+        collector,
+        loss,
+        optim_steps_per_batch=max(1, round(config.utd_ratio * config.frames_per_batch)),
+        optimizer=optimizer,
+        target_net_updater=SoftUpdate(loss, tau=config.tau),
+    )
     attach_replay_buffer(trainer, replay_buffer)
     return trainer

@@ -10,8 +10,6 @@ Run it with ``lcbt-train --algo ppo``.
 
 from __future__ import annotations
 
-import warnings
-
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
@@ -19,7 +17,14 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import PPOTrainer
 
-from trainers.builders import Agent, adam, make_gaussian_actor, make_value, policy_mlp
+from trainers.builders import (
+    Agent,
+    adam,
+    build_trainer,
+    make_gaussian_actor,
+    make_value,
+    policy_mlp,
+)
 from trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
@@ -65,27 +70,19 @@ def make_trainer(
             (loss, "critic_network_params", config.critic_lr),
         ]
     )
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*experimental/prototype", category=UserWarning)
-        warnings.filterwarnings("ignore", category=FutureWarning)
-        trainer = PPOTrainer(
-            collector=collector,
-            total_frames=collector.total_frames,
-            frame_skip=1,
-            # None: each epoch runs until the replay buffer's iterator has given every minibatch once.
-            optim_steps_per_batch=None,
-            loss_module=loss,
-            optimizer=optimizer,
-            clip_grad_norm=config.max_grad_norm is not None,
-            clip_norm=config.max_grad_norm,
-            progress_bar=False,
-            num_epochs=config.ppo_epochs,
-            replay_buffer=replay_buffer,
-            gamma=config.gamma,
-            lmbda=config.gae_lambda,
-            enable_logging=False,
-            auto_log_optim_steps=False,
-        )
+    trainer = build_trainer(
+        PPOTrainer,
+        config,
+        collector,
+        loss,
+        # None: each epoch runs until the replay buffer's iterator has given every minibatch once.
+        optim_steps_per_batch=None,
+        optimizer=optimizer,
+        num_epochs=config.ppo_epochs,
+        replay_buffer=replay_buffer,
+        gamma=config.gamma,
+        lmbda=config.gae_lambda,
+    )
     # Checkpointed with the trainer: the sampler draws the next epoch's permutation ahead of time.
     trainer.register_module("replay_buffer", replay_buffer)
     return trainer

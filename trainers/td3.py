@@ -8,8 +8,6 @@ Defaults are the authors' TD3 on Env 2/3 (issue 4): batch 64, tau 0.005, gamma 0
 
 from __future__ import annotations
 
-import warnings
-
 from tensordict.nn import TensorDictSequential
 from torchrl.collectors import Collector
 from torchrl.data import TensorDictReplayBuffer
@@ -20,7 +18,15 @@ from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import TD3Trainer
 from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
 
-from trainers.builders import Agent, adam, attach_replay_buffer, make_actor, make_qvalue, policy_mlp
+from trainers.builders import (
+    Agent,
+    adam,
+    attach_replay_buffer,
+    build_trainer,
+    make_actor,
+    make_qvalue,
+    policy_mlp,
+)
 from trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
@@ -78,22 +84,15 @@ def make_trainer(
         optimizer_critic=adam([(loss, "qvalue_network_params", config.critic_lr)]),
         policy_update_delay=config.policy_delay,
     )
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*experimental/prototype", category=UserWarning)
-        trainer = TD3Trainer(
-            collector=collector,
-            total_frames=collector.total_frames,
-            frame_skip=1,
-            optim_steps_per_batch=max(1, round(config.utd_ratio * config.frames_per_batch)),
-            loss_module=loss,
-            optimization_stepper=stepper,
-            clip_grad_norm=config.max_grad_norm is not None,
-            clip_norm=config.max_grad_norm,
-            progress_bar=False,
-            target_net_updater=SoftUpdate(loss, tau=config.tau),
-            exploration_module=agent.policy[-1],
-            enable_logging=False,
-            auto_log_optim_steps=False,
-        )
+    trainer = build_trainer(
+        TD3Trainer,
+        config,
+        collector,
+        loss,
+        optim_steps_per_batch=max(1, round(config.utd_ratio * config.frames_per_batch)),
+        optimization_stepper=stepper,
+        target_net_updater=SoftUpdate(loss, tau=config.tau),
+        exploration_module=agent.policy[-1],
+    )
     attach_replay_buffer(trainer, replay_buffer)
     return trainer
