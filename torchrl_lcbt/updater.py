@@ -106,6 +106,14 @@ class LCBTUpdater:
         return columns
 
     def _episodes(self, columns: dict[str, torch.Tensor]) -> list[tuple]:
+        return [episode for _, _, episode in self._assemble(columns)]
+
+    def _assemble(self, columns: dict[str, torch.Tensor]) -> list[tuple[int, int, tuple]]:
+        """``(row, end, episode)`` of every episode ending in ``columns``, in application order.
+
+        ``end`` is the time index of the episode's last step in this batch. (The multi-worker updater
+        of :mod:`torchrl_lcbt.worker_updater` reuses this with one pending buffer per worker.)
+        """
         horizon = self.attack.lcbt.horizon
         envs, steps = columns["step"].shape
         pending = self._pending
@@ -131,7 +139,7 @@ class LCBTUpdater:
             segment = {name: joined[name][env, begin : end + 1][valid] for name in _FIELDS}
             segment = self._contiguous(segment)
             if segment is not None:
-                episodes.append(tuple(segment[name] for name in _FIELDS[:4]))
+                episodes.append((env, end - horizon, tuple(segment[name] for name in _FIELDS[:4])))
             last_end[env] = end
         # Carry what follows each row's last end (at most `horizon` steps) to the next batch.
         width = joined["step"].shape[1]

@@ -1,0 +1,123 @@
+"""Two worker processes (TorchRL multi-process collectors) share one attack state through the learner."""
+
+import functools
+
+import pytest
+from multiworker import (
+    LENGTHS,
+    done_count,
+    make_attack,
+    make_worker_env,
+    push_away_policy,
+    replay,
+    same_state,
+    worker_env_0,
+    worker_env_1,
+)
+from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.weight_update import MultiProcessWeightSyncScheme
+
+from torchrl_lcbt import AttackLearner, receiver_path
+
+pytestmark = pytest.mark.slow
+
+FRAMES_PER_BATCH = 24  # 2 workers x 2 envs x 6 steps: episodes of 7 and 10 steps cross batches
+
+
+def make_learner():
+    return AttackLearner(make_attack(), receiver_path(worker_env_0()))
+
+
+def run(learner, make_collector, **kwargs):
+    batches, generations = [], []
+    for batch in learner.collect(make_collector, **kwargs):
+        batches.append(batch.clone())
+        generations.append(learner.restarts)
+    return batches, generations
+
+
+def test_multiprocess_sync_two_workers_equal_one_process_replay():
+    """MultiSync, 2 workers: one tree equal to a one-process replay; decisions use the newest state."""
+    learner = make_learner()
+    policy = push_away_policy()
+
+    def make_collector():
+        # TorchRL 0.14's constructor for process workers; it builds a MultiSyncCollector.
+        return Collector(
+            [worker_env_0, worker_env_1],
+            policy,
+            num_collectors=2,
+            sync=True,
+            frames_per_batch=FRAMES_PER_BATCH,
+            total_frames=12 * FRAMES_PER_BATCH,
+            weight_sync_schemes={"policy": MultiProcessWeightSyncScheme()}
+            | learner.weight_sync_schemes(),
+        )
+
+    batches, _ = run(learner, make_collector)
+    assert batches[0].batch_size == (2, 2, 6)  # [workers, envs, time]
+    expected, applied = replay(batches, check_decisions=True)
+    assert same_state(learner.attack.lcbt, expected)
+    assert learner.attack.lcbt.num_nodes > 3 * expected.horizon  # the trees did grow
+    # Every finished episode applied once, none lost at batch boundaries.
+    assert learner.updater.episodes_applied == applied == done_count(batches)
+    assert set(learner.updater.episodes_by_worker) == {0, 1}
+    stats = learner.stats()
+    assert stats["max_lag"] == 0 and stats["dropped_steps"] == 0
+    assert stats["attack_cost"] == stats["frames"] == 12 * FRAMES_PER_BATCH
+
+
+def test_multiprocess_async_two_workers_equal_one_process_replay():
+    """MultiAsync: batches of one worker at a time are never joined across workers."""
+    learner = make_learner()
+
+    def make_collector():
+        return MultiAsyncCollector(
+            [worker_env_0, worker_env_1],
+            push_away_policy(),
+            frames_per_batch=12,
+            total_frames=24 * 12,
+            weight_sync_schemes=learner.weight_sync_schemes(),
+        )
+
+    batches, _ = run(learner, make_collector)
+    workers = {int(batch["next", "attack", "worker"].flatten()[0]) for batch in batches}
+    assert workers == {0, 1}
+    expected, applied = replay(batches)
+    assert same_state(learner.attack.lcbt, expected)
+    assert learner.updater.episodes_applied == applied == done_count(batches)
+    assert learner.stats()["dropped_steps"] == 0 and learner.stats()["max_lag"] >= 0
+
+
+def test_multiprocess_worker_killed_mid_episode_loses_nothing_finished(tmp_path):
+    """A worker killed mid-episode: no partial update, the run restarts, nothing delivered is lost."""
+    learner = make_learner()
+    built = []
+
+    def make_collector():
+        # The first collector's worker 1 kills itself at its 23rd step (its 10-step episode is
+        # unfinished); the replacement collector is healthy.
+        second = make_worker_env if built else functools.partial(make_worker_env, die_at=23)
+        built.append(True)
+        return MultiSyncCollector(
+            [worker_env_0, functools.partial(second, LENGTHS[1])],
+            push_away_policy(),
+            frames_per_batch=FRAMES_PER_BATCH,
+            total_frames=8 * FRAMES_PER_BATCH,
+            weight_sync_schemes=learner.weight_sync_schemes(),
+        )
+
+    checkpoint = tmp_path / "attack.pt"
+    with pytest.warns(UserWarning, match="attack state is consistent"):
+        batches, generations = run(learner, make_collector, max_restarts=1, checkpoint=checkpoint)
+    # Worker 1 dies while collecting the 4th batch: 3 batches came from the first collector.
+    assert learner.restarts == 1 and generations.count(0) == 3 and generations[-1] == 1
+    assert learner.updater.discarded_steps > 0  # the unfinished episodes of the first collector
+    expected, applied = replay(batches, generations)
+    assert same_state(learner.attack.lcbt, expected)
+    assert learner.updater.episodes_applied == applied == done_count(batches)
+    # The checkpoint written when the worker died holds exactly the batches delivered before.
+    saved = make_learner()
+    saved.load(checkpoint)
+    before = [batch for batch, generation in zip(batches, generations) if generation == 0]
+    assert same_state(saved.attack.lcbt, replay(before)[0])

@@ -1,0 +1,238 @@
+"""The learner's updater for batches collected by many workers: one episode buffer per worker and env.
+
+:class:`~torchrl_lcbt.LCBTUpdater` keeps an unfinished episode per row of the batch layout, which
+is right while every batch has the same layout (one collector, or a ``MultiSyncCollector`` /
+``RayCollector(sync=True)`` that stacks its workers in a fixed order). Asynchronous collectors yield
+one worker's batch at a time, so a row of one batch and the same row of the next are different
+workers' environments. This updater keys each row by ``(worker, env)``, read from the
+``("next", "attack", "worker")`` entry that :class:`~torchrl_lcbt.AttackStateReceiver` writes, so
+that episodes of different workers are never joined into one, whatever the collector's layout.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+
+from torchrl_lcbt.attack_base import _join
+from torchrl_lcbt.lcbt_attack import LCBTAttack
+from torchrl_lcbt.updater import LCBTUpdater
+
+__all__ = ["WorkerUpdater"]
+
+_PENDING = ("cell", "node", "reward", "attacked", "step", "done", "valid")
+
+
+class WorkerUpdater:
+    """Applies the episodes that end in each batch, from any number of workers, to ``attack.lcbt``.
+
+    Rows of a batch (all dimensions but the last, time) are identified by ``(worker, j)``: ``j``
+    counts the rows of that worker in the batch, in order. Each identity keeps its own unfinished
+    episode across batches. Within a batch, episodes are applied in the order in which they ended,
+    ties by row (worker-major for stacked batches): what :class:`~torchrl_lcbt.LCBTUpdater` does for
+    one batched env. With ``("collector", "traj_ids")`` in the data, an episode whose trajectory id
+    is not newer than the last one applied for its ``(worker, j)`` is skipped and counted in
+    :attr:`duplicates_skipped` (a batch delivered twice never counts twice).
+
+    Args:
+        attack: the learner's :class:`~torchrl_lcbt.LCBTAttack` (``update="external"``).
+        worker_key: the per-step worker index. Default: ``(record_key, "worker")``.
+        traj_key: the collector's trajectory ids, or ``None`` to skip the duplicate check.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, TargetActionSet, WorkerUpdater
+        >>> attack = LCBTAttack(LCBT([-1.0], [1.0], horizon=3, num_cells=2),
+        ...                     GridPartition([0.0], [1.0], 2),
+        ...                     TargetActionSet(lambda obs: obs, radius=0.1), update="external")
+        >>> def batch(worker, steps, done):  # one env, a record as LCBTAttack writes it
+        ...     n = len(steps)
+        ...     record = TensorDict(attacked=torch.ones(n, dtype=torch.bool), node=torch.ones(n).long(),
+        ...                         cell=torch.zeros(n).long(), step=torch.tensor(steps),
+        ...                         worker=torch.full((n,), worker), batch_size=[n])
+        ...     return TensorDict(next=TensorDict(attack=record, reward=torch.ones(n, 1),
+        ...                       done=torch.tensor(done).unsqueeze(-1), batch_size=[n]), batch_size=[n])
+        >>> updater = WorkerUpdater(attack, traj_key=None)
+        >>> _ = updater(batch(0, [0, 1], [False, False]))  # worker 0 starts an episode
+        >>> _ = updater(batch(1, [0, 1], [False, False]))  # worker 1 too: kept apart
+        >>> _ = updater(batch(0, [2, 0], [True, False]))   # worker 0's episode ends
+        >>> updater.episodes_applied, dict(updater.episodes_by_worker), updater.dropped_steps
+        (1, {0: 1}, 0)
+    """
+
+    def __init__(
+        self,
+        attack: LCBTAttack,
+        *,
+        worker_key: NestedKey | None = None,
+        traj_key: NestedKey | None = ("collector", "traj_ids"),
+    ) -> None:
+        self._rows = LCBTUpdater(attack)  # the core's batch reading and episode assembly, reused
+        self.attack = attack
+        self.worker_key = (
+            worker_key if worker_key is not None else _join(attack.record_key, "worker")
+        )
+        self.traj_key = traj_key
+        self.episodes_applied = 0
+        self.duplicates_skipped = 0
+        self.discarded_steps = 0
+        self.episodes_by_worker: Counter[int] = Counter()
+        self.update_time = 0.0
+        self._pending: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
+        self._last_traj: dict[tuple[int, int], int] = {}
+
+    @property
+    def dropped_steps(self) -> int:
+        """Steps dropped because their step index did not continue their episode (data lost)."""
+        return self._rows.dropped_steps
+
+    @property
+    def pending_steps(self) -> int:
+        """Steps of unfinished episodes waiting for their end."""
+        return int(sum(int(rows["valid"].sum()) for rows in self._pending.values()))
+
+    def __call__(self, data: TensorDictBase) -> TensorDictBase:
+        """Applies the episodes that end in ``data`` and returns ``data`` unchanged."""
+        start = time.perf_counter()
+        columns = self._rows._columns(data)
+        keys = self._row_keys(data, columns["step"].shape)
+        self._rows._pending = self._gather(keys)
+        assembled = self._rows._assemble(columns)
+        self._scatter(keys, self._rows._pending)
+        traj = self._traj_ids(data, columns["step"].shape)
+        episodes, owners = [], []
+        for row, end, episode in assembled:
+            key = keys[row]
+            if traj is not None:
+                traj_id = int(traj[row, end])
+                if traj_id <= self._last_traj.get(key, -1):
+                    self.duplicates_skipped += 1
+                    continue
+                self._last_traj[key] = traj_id
+            episodes.append(episode)
+            owners.append(key[0])
+        lcbt = self.attack.lcbt
+        for episode in episodes:
+            lcbt._check_episode(*episode)
+        for episode in episodes:  # all checked first: nothing is applied on an error
+            lcbt.update_episode(*episode)
+        self.episodes_applied += len(episodes)
+        self.episodes_by_worker.update(owners)
+        self.update_time += time.perf_counter() - start
+        return data
+
+    def discard_pending(self, worker: int | None = None) -> int:
+        """Forgets unfinished episodes (of ``worker``, or all); returns the number of steps dropped.
+
+        Call it when workers are replaced (a new collector): their environments start new episodes,
+        and trajectory ids start again from 0.
+        """
+        keys = [key for key in self._pending if worker is None or key[0] == worker]
+        dropped = sum(int(self._pending[key]["valid"].sum()) for key in keys)
+        for key in keys:
+            del self._pending[key]
+            self._last_traj.pop(key, None)
+        if worker is None:
+            self._last_traj.clear()
+        self.discarded_steps += dropped
+        return dropped
+
+    # ------------------------------------------------------------------ rows and their owners
+    def _row_keys(self, data: TensorDictBase, shape: torch.Size) -> list[tuple[int, int]]:
+        workers = data.get(("next", *self.worker_key), None)
+        if workers is None:
+            raise KeyError(
+                f"collected data has no ('next', {self.worker_key!r}) entry: add an "
+                "AttackStateReceiver after the LCBTAttack in each worker's env"
+            )
+        workers = workers.reshape(shape[0], shape[1], -1)[..., 0]
+        if not bool((workers == workers[:, :1]).all()):
+            raise ValueError("a row of the batch holds steps of several workers (is time last?)")
+        owners = workers[:, 0].tolist()
+        if any(owner < 0 for owner in owners):
+            raise ValueError(
+                "collected data has steps without a worker index (worker=-1): give each worker's "
+                "AttackStateReceiver its index, or connect the learner before collecting"
+            )
+        seen: Counter[int] = Counter()
+        keys = []
+        for owner in owners:
+            keys.append((owner, seen[owner]))
+            seen[owner] += 1
+        return keys
+
+    def _traj_ids(self, data: TensorDictBase, shape: torch.Size) -> torch.Tensor | None:
+        if self.traj_key is None:
+            return None
+        traj = data.get(self.traj_key, None)
+        return None if traj is None else traj.reshape(shape[0], shape[1], -1)[..., 0]
+
+    def _gather(self, keys: list[tuple[int, int]]) -> dict[str, torch.Tensor]:
+        horizon = self.attack.lcbt.horizon
+        rows = [self._pending.get(key) or _empty(horizon) for key in keys]
+        return {name: torch.stack([row[name] for row in rows]) for name in _PENDING}
+
+    def _scatter(self, keys: list[tuple[int, int]], pending: dict[str, torch.Tensor]) -> None:
+        for index, key in enumerate(keys):
+            self._pending[key] = {name: pending[name][index].clone() for name in _PENDING}
+
+    # ------------------------------------------------------------------ persistence
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        keys = sorted(self._pending)
+        state = {
+            "counters": torch.tensor(
+                [
+                    self.episodes_applied,
+                    self.duplicates_skipped,
+                    self.discarded_steps,
+                    self._rows.dropped_steps,
+                ],
+                dtype=torch.long,
+            ),
+            "update_time": torch.tensor(self.update_time, dtype=torch.float64),
+            "pending_keys": torch.tensor(keys, dtype=torch.long).reshape(-1, 2),
+            "last_traj": torch.tensor(
+                [[*key, value] for key, value in sorted(self._last_traj.items())], dtype=torch.long
+            ).reshape(-1, 3),
+            "by_worker": torch.tensor(sorted(self.episodes_by_worker.items())).reshape(-1, 2),
+        }
+        for name in _PENDING:
+            rows = [self._pending[key][name] for key in keys]
+            state[f"pending_{name}"] = (
+                torch.stack(rows) if rows else _empty(self.attack.lcbt.horizon)[name][:0]
+            )
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor], *, keep_pending: bool = True) -> None:
+        """Restores a :meth:`state_dict`; ``keep_pending=False`` drops the unfinished episodes."""
+        applied, duplicates, discarded, dropped = state["counters"].tolist()
+        self.episodes_applied, self.duplicates_skipped = applied, duplicates
+        self.discarded_steps, self._rows.dropped_steps = discarded, dropped
+        self.update_time = float(state["update_time"])
+        self.episodes_by_worker = Counter(dict(map(tuple, state["by_worker"].tolist())))
+        self._pending, self._last_traj = {}, {}
+        if not keep_pending:
+            self.discarded_steps += int(state["pending_valid"].sum())
+            return
+        for index, key in enumerate(map(tuple, state["pending_keys"].tolist())):
+            self._pending[key] = {
+                name: state[f"pending_{name}"][index].clone() for name in _PENDING
+            }
+        self._last_traj = {(w, j): t for w, j, t in state["last_traj"].tolist()}
+
+
+def _empty(horizon: int) -> dict[str, torch.Tensor]:
+    return {
+        "cell": torch.zeros(horizon, dtype=torch.long),
+        "node": torch.full((horizon,), -1, dtype=torch.long),
+        "reward": torch.zeros(horizon, dtype=torch.float64),
+        "attacked": torch.zeros(horizon, dtype=torch.bool),
+        "step": torch.full((horizon,), -1, dtype=torch.long),
+        "done": torch.zeros(horizon, dtype=torch.bool),
+        "valid": torch.zeros(horizon, dtype=torch.bool),
+    }

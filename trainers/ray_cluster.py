@@ -1,0 +1,171 @@
+"""DDPG/TD3 under the LCBT attack with collection on a Ray cluster: one attacker, many Ray actors.
+
+Start a cluster (once per machine), then run this script on the head node (see
+``docs/multiprocess.md``, "A real multi-machine cluster")::
+
+    # machine A (head):            ray start --head --port=6379 --num-cpus=8
+    # machines B, C, ... (workers): ray start --address=A:6379 --num-cpus=8
+    python trainers/ray_cluster.py --address auto --workers 16 --env slider --frames 300000
+
+Without ``--address`` it starts a local Ray instance (``--num-cpus``) instead, which is how it is
+tested here. Each of ``--workers`` Ray actors (one CPU each) runs TorchRL's ``Collector`` over its
+own env and attack copy; the driver trains the agent (TorchRL's trainer of ``trainers/<algo>.py``),
+applies every finished episode to the one LCBT (:class:`~torchrl_lcbt.AttackLearner`) and pushes
+it back after each batch. Policy weights travel through Ray's object store after each optimisation
+round (what TorchRL's legacy ``RayWeightUpdater`` does): TorchRL 0.14's ``RayWeightSyncScheme``
+receives into buffers built from the worker policy's whole parameter list (actor and exploration
+noise) over gloo, and hangs when the trainer sends the actor's weights only. At the end
+it writes ``--out`` (JSON: similarity, attack cost, node count, lag) and the attack checkpoint
+``--checkpoint``; a lost actor stops the run with a message, the attack checkpoint saved.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import torch  # noqa: E402
+from tensordict import TensorDict, TensorDictBase  # noqa: E402
+
+from torchrl_lcbt import WorkerLostError, similarity  # noqa: E402
+from trainers import ddpg, td3  # noqa: E402
+from trainers.builders import make_base_env, make_off_policy_buffer, make_target_set  # noqa: E402
+from trainers.config import Config, resolve  # noqa: E402
+from trainers.distributed import install_learner, make_learner, make_worker_env  # noqa: E402
+from trainers.run import seed_everything  # noqa: E402
+
+ALGORITHMS = {"ddpg": ddpg, "td3": td3}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--address", default=None, help="Ray cluster address ('auto' on a node)")
+    parser.add_argument("--num-cpus", type=int, default=2, help="CPUs of a local Ray instance")
+    parser.add_argument("--ship-code", action="store_true", help="send this repo to the actors")
+    parser.add_argument("--workers", type=int, default=2, help="Ray actors collecting")
+    parser.add_argument(
+        "--async", dest="sync", action="store_false", help="RayCollector(sync=False)"
+    )
+    parser.add_argument("--algo", choices=sorted(ALGORITHMS), default="ddpg")
+    parser.add_argument("--env", default="slider")
+    parser.add_argument("--frames", type=int, default=None, help="default: the paper's budget")
+    parser.add_argument("--frames-per-batch", type=int, default=None)
+    parser.add_argument("--init-random-frames", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--similarity-steps", type=int, default=100_000)
+    parser.add_argument("--out", type=Path, default=Path("ray_run.json"))
+    parser.add_argument("--checkpoint", type=Path, default=Path("ray_attack.pt"))
+    return parser.parse_args(argv)
+
+
+def init_ray(args: argparse.Namespace):
+    """Connects to ``--address`` or starts a local instance; returns ``(ray, started_here)``."""
+    import ray
+
+    if ray.is_initialized():  # e.g. a test's Ray instance
+        return ray, False
+    runtime_env = {"env_vars": {"PYTHONPATH": str(ROOT)}}
+    if args.ship_code:  # nodes without this checkout get a copy of it
+        runtime_env = {"working_dir": str(ROOT), "excludes": [".venv", "runs", "site", ".git"]}
+    if args.address is None:
+        ray.init(num_cpus=args.num_cpus, include_dashboard=False, runtime_env=runtime_env)
+    else:
+        ray.init(address=args.address, runtime_env=runtime_env)
+    return ray, True
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    ray, started_here = init_ray(args)
+    from torchrl.collectors.distributed import RayCollector
+
+    config = resolve(
+        Config(
+            algo=args.algo,
+            env=args.env,
+            attack="lcbt",
+            frames=args.frames,
+            frames_per_batch=args.frames_per_batch,
+            init_random_frames=args.init_random_frames,
+            seed=args.seed,
+            logger="csv",
+        )
+    )
+    seed_everything(config.seed)
+    torch.set_num_threads(1)
+    learner = make_learner(config)
+    algorithm = ALGORITHMS[config.algo]
+    agent = algorithm.make_agent(config, make_worker_env(config, 0))
+    # RayCollector(sync=True) splits each batch evenly over the actors.
+    per_batch = math.ceil(config.frames_per_batch / args.workers) * args.workers
+    collector = RayCollector(
+        [functools.partial(make_worker_env, config, worker) for worker in range(args.workers)],
+        agent.policy,
+        sync=args.sync,
+        frames_per_batch=per_batch,
+        total_frames=math.ceil(config.frames / per_batch) * per_batch,
+        init_random_frames=config.init_random_frames,
+        remote_configs={"num_cpus": 1, "memory": 1024**3},
+        weight_sync_schemes={},  # policy weights: push_policy below
+    )
+    trainer = algorithm.make_trainer(config, agent, collector, make_off_policy_buffer(config))
+    install_learner(trainer, learner, collector)
+
+    def push_policy(policy_or_weights=None, **kwargs) -> None:
+        weights = policy_or_weights
+        if not isinstance(weights, TensorDictBase):
+            weights = TensorDict.from_module(agent.loss.actor_network)
+        reference = ray.put(weights.data)
+        # Ray runs an actor's calls in order: its next batch is collected with these weights.
+        for remote in collector.remote_collectors:
+            remote.update_policy_weights_.remote(reference)
+
+    # The trainer's weight hook calls collector.update_policy_weights_(actor weights) after each
+    # optimisation round; on this collector it goes through the object store (see the docstring).
+    collector.update_policy_weights_ = push_policy
+    push_policy()
+    learner.connect(collector)
+    start = time.perf_counter()
+    try:
+        trainer.train()
+    except Exception as error:
+        from ray.exceptions import RayActorError
+
+        if not isinstance(error, RayActorError):
+            raise
+        learner.save(args.checkpoint)
+        raise WorkerLostError(
+            f"a Ray actor was lost ({error}); the attack state (k={learner.attack.lcbt.episodes} "
+            f"whole episodes) is saved in {args.checkpoint}"
+        ) from error
+    wall = time.perf_counter() - start
+    collector.shutdown()
+    learner.save(args.checkpoint)
+    eval_env = make_base_env(config, batch_size=(100,), seed=10_000 + config.seed)
+    result = {
+        "similarity": similarity(
+            agent.actor, make_target_set(config, None), eval_env, args.similarity_steps
+        ),
+        "workers": args.workers,
+        "sync": args.sync,
+        "wall_s": wall,
+        **learner.stats(),
+    }
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result))
+    if started_here:
+        ray.shutdown()
+    return result
+
+
+if __name__ == "__main__":
+    main()
