@@ -115,3 +115,14 @@ def test_learner_rejects_bad_arguments():
         AttackLearner(make_attack(), "transform[1]")
     with pytest.raises(TypeError, match="must be an LCBTAttack"):
         AttackLearner(object(), "env.transform[1]")
+
+
+def test_learner_push_every_trades_pushes_for_lag():
+    """push_every=3 pushes a third as often; decisions then lag, and the trees are unchanged."""
+    learner = make_learner()
+    batches = [batch.clone() for batch in learner.collect(one_process_collector, push_every=3)]
+    assert learner.stats()["pushes"] == 1 + len(batches) // 3
+    assert learner.stats()["max_lag"] > 0
+    assert same_state(learner.attack.lcbt, replay(batches)[0])
+    with pytest.raises(ValueError, match="push_every"):
+        next(learner.collect(one_process_collector, push_every=0))

@@ -222,6 +222,7 @@ class AttackLearner:
         total_frames: int | None = None,
         max_restarts: int = 0,
         checkpoint: str | Path | None = None,
+        push_every: int = 1,
     ) -> Iterator[TensorDictBase]:
         """Iterates over the batches of ``make_collector()``, updating and pushing after each.
 
@@ -238,8 +239,14 @@ class AttackLearner:
             total_frames: stop after this many frames (default: when the collector ends).
             max_restarts: how many lost workers the run survives.
             checkpoint: where to save :meth:`state_dict` when a worker is lost.
+            push_every: push the state after every ``push_every``-th batch only. Each push sends
+                the whole state (see ``docs/multiprocess.md``, "Cost"); fewer pushes make
+                decisions lag by up to ``push_every`` batches.
         """
+        if isinstance(push_every, bool) or not isinstance(push_every, int) or push_every < 1:
+            raise ValueError(f"push_every must be a positive int, got {push_every!r}")
         collector = make_collector()
+        batches = 0
         try:
             self.connect(collector)
             iterator = iter(collector)
@@ -247,7 +254,9 @@ class AttackLearner:
                 try:
                     batch = next(iterator)
                     self.update(batch)
-                    self.push(collector)
+                    batches += 1
+                    if batches % push_every == 0:
+                        self.push(collector)
                 except StopIteration:
                     return
                 except Exception as error:

@@ -51,16 +51,23 @@ def make_learner(config: Config) -> AttackLearner:
     return AttackLearner(external_attack(config), receiver_path(make_worker_env(config, 0)))
 
 
-def install_learner(trainer: Trainer, learner: AttackLearner, collector: BaseCollector) -> None:
+def install_learner(
+    trainer: Trainer, learner: AttackLearner, collector: BaseCollector, *, push_every: int = 1
+) -> None:
     """Apply each batch's finished episodes and push the new state, before any other batch hook.
 
     First, because the replay-buffer hook returns the batch flattened to ``[frames]``, which would
     mix the workers' rows; the learner needs the collector's ``[workers, ..., time]`` layout.
+    ``push_every``: push after every ``push_every``-th batch only (large states, see
+    ``docs/multiprocess.md``, "Cost").
     """
+    updates = [0]
 
     def apply_and_push(batch):
         learner.update(batch)
-        learner.push(collector)
+        updates[0] += 1
+        if updates[0] % push_every == 0:
+            learner.push(collector)
         return batch
 
     trainer.register_op("batch_process", apply_and_push)

@@ -61,6 +61,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--frames-per-batch", type=int, default=None)
     parser.add_argument("--init-random-frames", type=int, default=None)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--push-every", type=int, default=1, help="push the attack every n batches")
     parser.add_argument("--similarity-steps", type=int, default=100_000)
     parser.add_argument("--out", type=Path, default=Path("ray_run.json"))
     parser.add_argument("--checkpoint", type=Path, default=Path("ray_attack.pt"))
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
         weight_sync_schemes={},  # policy weights: push_policy below
     )
     trainer = algorithm.make_trainer(config, agent, collector, make_off_policy_buffer(config))
-    install_learner(trainer, learner, collector)
+    install_learner(trainer, learner, collector, push_every=args.push_every)
 
     def push_policy(policy_or_weights=None, **kwargs) -> None:
         weights = policy_or_weights
