@@ -1,8 +1,10 @@
 """Two worker processes (TorchRL multi-process collectors) share one attack state through the learner."""
 
 import functools
+import time
 
 import pytest
+import torchrl._utils
 from multiworker import (
     LENGTHS,
     done_count,
@@ -89,13 +91,30 @@ def test_multiprocess_async_two_workers_equal_one_process_replay():
     assert learner.stats()["dropped_steps"] == 0 and learner.stats()["max_lag"] >= 0
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="timing-dependent: under heavy load (load average > 5 on 2 cores) the restart warning was "
-    "not emitted once in a fresh-clone CI run; kept running so a pass or failure stays visible",
-)
-def test_multiprocess_worker_killed_mid_episode_loses_nothing_finished(tmp_path):
-    """A worker killed mid-episode: no partial update, the run restarts, nothing delivered is lost."""
+class _NoSleep:
+    """``torchrl._utils.time`` without ``sleep``: TorchRL's teardown then closes a worker right
+    after terminating it, before it has exited (the race a loaded machine produces)."""
+
+    def __getattr__(self, name):
+        return getattr(time, name)
+
+    @staticmethod
+    def sleep(seconds):
+        pass
+
+
+@pytest.mark.parametrize("teardown_race", [False, True], ids=["plain", "teardown-race"])
+def test_multiprocess_worker_killed_mid_episode_loses_nothing_finished(
+    tmp_path, monkeypatch, teardown_race
+):
+    """A worker killed mid-episode: no partial update, the run restarts, nothing delivered is lost.
+
+    ``teardown-race``: TorchRL's check for a dead worker terminates the other worker and closes it
+    at once; closing a process that has not exited raises ``ValueError`` instead of TorchRL's
+    "process failed" error. The learner must still see a lost worker.
+    """
+    if teardown_race:
+        monkeypatch.setattr(torchrl._utils, "time", _NoSleep())
     learner = make_learner()
     built = []
 

@@ -260,7 +260,7 @@ class AttackLearner:
                 except StopIteration:
                     return
                 except Exception as error:
-                    if not _is_worker_failure(error):
+                    if not _is_worker_failure(error, collector):
                         raise
                     message = self._lost_message(error, checkpoint)
                     _shutdown(collector)
@@ -352,18 +352,40 @@ def _is_ray(collector: Any) -> bool:
     return type(collector).__name__ == "RayCollector" and hasattr(collector, "remote_collectors")
 
 
-def _is_worker_failure(error: Exception) -> bool:
+def _is_worker_failure(error: Exception, collector: BaseCollector | None = None) -> bool:
+    """Whether ``error`` means a collection worker was lost (rather than a bug to re-raise).
+
+    Besides the errors TorchRL raises for a dead worker, any error raised while one of the
+    collector's worker processes has died counts: TorchRL's own teardown of the other workers can
+    fail first (it closes a worker 0.1 s after terminating it and raises ``ValueError`` when that
+    worker has not exited yet, which happens on a loaded machine).
+    """
     if isinstance(error, TimeoutError):
         return True
     if isinstance(error, RuntimeError) and (
         "process failed" in str(error) or "Failed to gather" in str(error)
     ):
         return True
+    if collector is not None and _dead_workers(collector):
+        return True
     try:
         from ray.exceptions import RayActorError
     except ImportError:
         return False
     return isinstance(error, RayActorError)
+
+
+def _dead_workers(collector: BaseCollector) -> list[int]:
+    """Indices of the collector's worker processes that exited with an error (killed included)."""
+    dead = []
+    for index, process in enumerate(getattr(collector, "procs", None) or ()):
+        try:
+            code = process.exitcode
+        except ValueError:  # a closed Process object: TorchRL closed it after it died
+            continue
+        if code is not None and code != 0:
+            dead.append(index)
+    return dead
 
 
 def _shutdown(collector: BaseCollector) -> None:
