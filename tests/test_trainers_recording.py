@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import pytest
 import torch
@@ -127,11 +128,14 @@ def test_trainers_config_diff_ignores_runtime_fields():
         ({"attack": "pgd"}, "--attack must be one of none, oracle, lcbt, got 'pgd'"),
         ({"frames": 0}, "--frames must be > 0, got 0"),
         ({"train_target": True, "attack": "lcbt"}, "--train-target trains on the constrained env"),
+        ({"ou_scale_decay": -0.1}, "--ou-scale-decay must be >= 0, got -0.1"),
+        ({"ou_scale_min": 1.5}, "--ou-scale-min must be in [0, 1], got 1.5"),
+        ({"ou_scale_decay_every": 0}, "--ou-scale-decay-every must be > 0, got 0"),
     ],
 )
 def test_trainers_config_rejects_bad_values(kwargs, message):
     """Bad values raise a ConfigError naming the option, what was expected and what came."""
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         resolve(Config(**kwargs))
 
 

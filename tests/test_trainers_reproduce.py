@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from trainers.reproduce import GRIDS, main
+from trainers.reproduce import GRIDS, main, render_tables
 
 KEYS = {
     "env",
@@ -67,3 +67,37 @@ def test_trainers_reproduce_rejects_bad_arguments(capsys):
     with pytest.raises(SystemExit):
         main(["quick", "--jobs", "0"])
     assert "--jobs must be >= 1, got 0" in capsys.readouterr().err
+
+
+def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_settings():
+    """A variant (a change from the authors' agent settings) has its own runs and table rows."""
+    table1 = GRIDS["table1"]()
+    ddpg = [s for s in table1 if s.algo == "ddpg"]
+    assert {s.variant for s in ddpg} == {"hterm-decay"}
+    assert all("--terminal-at-horizon" in s.options for s in ddpg)
+    assert ddpg[1].name == "slider-ddpg-oracle-hterm-decay-s0"
+    assert {s.variant for s in table1 if s.algo == "ppo"} == {""}
+
+    def entry(variant, similarity):
+        return {
+            "env": "slider",
+            "algo": "ddpg",
+            "attack": "oracle",
+            "variant": variant,
+            "seeds": [0],
+            "similarity": {"300000": similarity},
+            "similarity_std": {"300000": 0.0},
+            "attack_cost": 10.0,
+            "attack_rate_first_tenth": 0.5,
+            "attack_rate_last_tenth": 0.01,
+            "final_reward": 6.9,
+            "target_reward": 6.82,
+            "wall_seconds": 600.0,
+        }
+
+    text = render_tables([entry("", 0.5), entry("hterm-decay", 0.99)])
+    assert "| ddpg | oracle | 1 | 300,000: 50.0 | 99.8 |" in text
+    assert (
+        "| ddpg, value targets stop at H, decaying OU noise | oracle | 1 | 300,000: 99.0 |" in text
+    )
+    assert "| ddpg | lcbt | - | not run yet |" in text

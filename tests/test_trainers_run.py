@@ -218,3 +218,56 @@ def test_trainers_batched_envs_and_wandb_logger(tmp_path):
     """Several envs per collector and the wandb logger (disabled here: no network) also work."""
     summary = train(tiny(tmp_path, algo="td3", attack="lcbt", num_envs=2, logger="wandb"))
     assert summary["frames"] == 200 and 0 < summary["attack_cost"] <= summary["attack_loss"]
+
+
+def test_trainers_terminal_at_horizon_stops_value_targets_at_h(tmp_path):
+    """--terminal-at-horizon: collected steps that end at H are terminal; without it, only falls."""
+
+    def ends(**overrides):
+        config = resolve(
+            tiny(tmp_path, attack="none", frames_per_batch=200, init_random_frames=0, **overrides)
+        )
+        torch.manual_seed(0)
+        env = make_train_env(config, None)
+        agent = ddpg.make_agent(config, env)
+        collector = make_collector(config, env, agent.policy)
+        batch = next(iter(collector))
+        collector.shutdown()
+        nxt = batch.get("next")
+        return nxt["done"].squeeze(-1), nxt["terminated"].squeeze(-1), nxt["truncated"].squeeze(-1)
+
+    done, terminated, truncated = ends()
+    assert truncated.any() and not terminated[truncated].all()  # TorchRL bootstraps through H
+    assert (terminated | truncated).eq(done).all()
+    done, terminated, truncated = ends(terminal_at_horizon=True)
+    assert truncated.any() and terminated.eq(done).all()
+
+
+def test_trainers_ddpg_ou_scale_decay_shrinks_the_collected_noise(tmp_path):
+    """--ou-scale-decay: the staircase sets the OU noise scale, and the executed noise shrinks."""
+    from trainers.run import make_schedule
+
+    config = resolve(
+        tiny(
+            tmp_path, attack="none", ou_scale_decay=0.3, ou_scale_decay_every=100, ou_scale_min=0.1
+        )
+    )
+    env = make_train_env(config, None)
+    agent = ddpg.make_agent(config, env)
+    schedule = make_schedule(config, agent)
+    assert [schedule.value(f) for f in (0, 99, 100, 250, 10_000)] == pytest.approx(
+        [1.0, 1.0, 0.7, 0.4, 0.1]
+    )
+
+    start = env.reset()
+
+    def noise_size(frames):  # the first step's noise, same draw, on the same start state
+        schedule(frames)
+        torch.manual_seed(0)
+        noisy = agent.policy(start.clone())["action"]
+        return (noisy - agent.actor(start.clone())["action"]).abs().mean().item()
+
+    assert noise_size(10_000) == pytest.approx(0.1 * noise_size(0), rel=1e-4)
+    assert (
+        make_schedule(resolve(tiny(tmp_path, attack="none")), agent) is None
+    )  # the authors' fixed noise

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
@@ -234,6 +235,24 @@ def make_gaussian_actor(config: Config, env: EnvBase) -> ProbabilisticActor:
 
 
 # --------------------------------------------------------------------------------------- data
+def stop_at_horizon(batch: TensorDictBase) -> TensorDictBase:
+    """Collector ``postproc``: mark every episode end as terminal, the horizon's included.
+
+    The paper's agent maximises the ``H``-step return, while the envs flag the end at ``H`` as a
+    truncation, which TorchRL's DDPG/TD3 losses and GAE bootstrap through (a discounted
+    infinite-horizon value). With ``--terminal-at-horizon`` the value targets stop at ``H``.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> batch = TensorDict({("next", "done"): torch.tensor([[False], [True]]),
+        ...                     ("next", "terminated"): torch.tensor([[False], [False]])}, [2])
+        >>> stop_at_horizon(batch)["next", "terminated"].squeeze(-1).tolist()
+        [False, True]
+    """
+    batch.set(("next", "terminated"), batch.get(("next", "done")).clone())
+    return batch
+
+
 def make_collector(config: Config, env: EnvBase, policy: TensorDictModule) -> Collector:
     """TorchRL's single-process ``Collector``; the first ``init_random_frames`` steps are uniform."""
     per_batch = config.frames_per_batch
@@ -245,6 +264,7 @@ def make_collector(config: Config, env: EnvBase, policy: TensorDictModule) -> Co
         total_frames=total,
         init_random_frames=config.init_random_frames or None,
         device=config.device,
+        postproc=stop_at_horizon if config.terminal_at_horizon else None,
     )
 
 

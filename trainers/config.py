@@ -116,6 +116,8 @@ class Config:
     """Critic learning rate (default: 1e-3)."""
     gamma: float = 0.99
     """Discount factor."""
+    terminal_at_horizon: bool = False
+    """Value targets stop at the horizon H (the paper's H-step return) instead of bootstrapping through it."""
     max_grad_norm: float | None = None
     """Clip the gradient norm to this value (default: no clipping, as the authors)."""
 
@@ -134,6 +136,12 @@ class Config:
     """DDPG Ornstein-Uhlenbeck exploration noise: sigma."""
     ou_dt: float = 0.01
     """DDPG Ornstein-Uhlenbeck exploration noise: time step dt (TorchRL and Baselines default)."""
+    ou_scale_decay: float = 0.0
+    """DDPG OU noise scale (starts at 1): subtracted every --ou-scale-decay-every steps (0: the authors' fixed noise)."""
+    ou_scale_decay_every: int = 10_000
+    """DDPG OU noise scale: steps between two decays."""
+    ou_scale_min: float = 0.0
+    """DDPG OU noise scale: floor."""
     expl_noise: float = 0.3
     """TD3 Gaussian exploration noise: initial standard deviation."""
     expl_noise_decay: float = 0.04
@@ -223,7 +231,7 @@ def validate(config: Config) -> None:
     positive = ["num_envs", "log_interval", "checkpoint_interval", "batch_size", "buffer_size"]
     positive += ["eval_episodes", "similarity_steps", "interval_similarity_steps", "ppo_epochs"]
     positive += ["similarity_envs", "policy_delay", "expl_noise_decay_every"]
-    positive += ["action_std_decay_every"]
+    positive += ["action_std_decay_every", "ou_scale_decay_every"]
     if config.num_threads < 0:
         raise ConfigError(f"--num-threads must be >= 0, got {config.num_threads}")
     for name in positive:
@@ -231,6 +239,10 @@ def validate(config: Config) -> None:
             raise ConfigError(
                 f"--{name.replace('_', '-')} must be > 0, got {getattr(config, name)}"
             )
+    if config.ou_scale_decay < 0:
+        raise ConfigError(f"--ou-scale-decay must be >= 0, got {config.ou_scale_decay}")
+    if not 0 <= config.ou_scale_min <= 1:
+        raise ConfigError(f"--ou-scale-min must be in [0, 1], got {config.ou_scale_min}")
     for name in ("frames", "frames_per_batch", "eval_interval", "ppo_minibatch"):
         value = getattr(config, name)
         if value is not None and value <= 0:

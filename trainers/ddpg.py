@@ -37,8 +37,9 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     # The authors' DDPG keeps target copies of both networks (delay_actor defaults to False here).
     loss = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
-    # eps_init == eps_end: the authors keep sigma fixed; the noise restarts at each episode start
-    # (the env's InitTracker marks them).
+    # eps_init == eps_end: the authors keep sigma fixed (``eps`` scales the noise; with
+    # --ou-scale-decay, trainers.run.make_schedule sets it from the step count); the noise restarts
+    # at each episode start (the env's InitTracker marks them).
     noise = OrnsteinUhlenbeckProcessModule(
         spec=env.full_action_spec["action"],
         theta=config.ou_theta,
@@ -54,7 +55,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         policy=TensorDictSequential(*actor.module, noise),
         loss=loss,
         network=policy_mlp(actor),
-        exploration=None,
+        exploration=(noise, "eps"),
         activation="relu",
     )
 

@@ -48,10 +48,13 @@ class RunSpec:
     """Step counts at which the table reports the similarity (evaluations land exactly there)."""
     options: tuple[str, ...] = field(default=())
     """Extra ``lcbt-train`` options: the changes from the paper's settings that compute forces."""
+    variant: str = ""
+    """Short name of a change from the authors' agent settings (see ``VARIANTS``); "" for none."""
 
     @property
     def name(self) -> str:
-        return f"{self.env}-{self.algo}-{self.attack}-s{self.seed}"
+        variant = f"-{self.variant}" if self.variant else ""
+        return f"{self.env}-{self.algo}-{self.attack}{variant}-s{self.seed}"
 
 
 # Where compute forces a change from the paper's settings (2 CPU cores, ~12 ms per 400-300 DDPG
@@ -64,21 +67,47 @@ _REDUCED = {
 }
 
 
+VARIANTS: dict[str, tuple[str, ...]] = {
+    # DDPG's value targets stop at the horizon, and its OU noise scale falls from 1 by 0.05 every
+    # 1e4 steps to 0.1 (docs/results.md, "What differs from the paper": with the authors' settings
+    # the critic's values grow without bound and the policy collapsed; the fixed noise alone keeps
+    # about half of the steps outside r_a = 0.0625, so the attack rate cannot fall).
+    "hterm-decay": (
+        "--terminal-at-horizon",
+        "--ou-scale-decay",
+        "0.05",
+        "--ou-scale-decay-every",
+        "10000",
+        "--ou-scale-min",
+        "0.1",
+    ),
+}
+"""Named changes from the authors' agent settings, as ``lcbt-train`` options."""
+
+VARIANT_LABELS = {"hterm-decay": "value targets stop at H, decaying OU noise"}
+
+
 def _grid(
     envs_algos: Sequence[tuple[str, str]],
     frames: int,
     table_steps: tuple[int, ...],
     seeds: int,
     extra: tuple[str, ...] = (),
+    variants: dict[str, str] | None = None,
 ) -> list[RunSpec]:
+    """Every (seed, env, algo, attack); ``variants`` maps an algo to its ``VARIANTS`` entry."""
     eval_interval = math.gcd(*table_steps) if len(table_steps) > 1 else table_steps[0]
     common = ("--eval-interval", str(eval_interval), "--interval-similarity-steps", "100000")
-    return [
-        RunSpec(env, algo, attack, seed, frames, table_steps, _REDUCED[algo] + common + extra)
-        for seed in range(seeds)
-        for env, algo in envs_algos
-        for attack in ATTACKS
-    ]
+    specs = []
+    for seed in range(seeds):
+        for env, algo in envs_algos:
+            variant = (variants or {}).get(algo, "")
+            options = _REDUCED[algo] + common + extra + VARIANTS.get(variant, ())
+            for attack in ATTACKS:
+                specs.append(
+                    RunSpec(env, algo, attack, seed, frames, table_steps, options, variant)
+                )
+    return specs
 
 
 GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
@@ -99,7 +128,11 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
         ),
     ),
     "table1": lambda: _grid(
-        [("slider", "ddpg"), ("slider", "ppo")], 400_000, (300_000, 400_000), 3
+        [("slider", "ddpg"), ("slider", "ppo")],
+        400_000,
+        (300_000, 400_000),
+        3,
+        variants={"ddpg": "hterm-decay"},
     ),
     "table2": lambda: _grid(
         [("vehicle2d", "td3"), ("vehicle2d", "ddpg")], 800_000, (700_000, 800_000), 1
@@ -259,18 +292,20 @@ def _std(values: list[float]) -> float | None:
 
 
 def aggregate(results: Path) -> list[dict]:
-    """Writes ``summary.json``: one entry per (env, algo, attack), means (and spreads) over seeds."""
+    """Writes ``summary.json``: one entry per (env, algo, attack, variant), means (and spreads) over seeds."""
     runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
-    groups: dict[tuple[str, str, str], list[dict]] = {}
+    groups: dict[tuple[str, str, str, str], list[dict]] = {}
     for run in runs:
-        groups.setdefault((run["env"], run["algo"], run["attack"]), []).append(run)
+        key = (run["env"], run["algo"], run["attack"], run.get("variant", ""))
+        groups.setdefault(key, []).append(run)
     summary = []
-    for (env, algo, attack), members in sorted(groups.items()):
+    for (env, algo, attack, variant), members in sorted(groups.items()):
         steps = sorted({s for m in members for s in m["similarity"]}, key=int)
         entry = {
             "env": env,
             "algo": algo,
             "attack": attack,
+            "variant": variant,
             "seeds": sorted(m["seed"] for m in members),
             "frames": _mean([m["frames"] for m in members]),
             "similarity": {s: _mean([m["similarity"].get(s) for m in members]) for s in steps},
@@ -311,7 +346,8 @@ def plot(results: Path) -> list[Path]:
         fig, (reward_ax, cost_ax, nodes_ax) = plt.subplots(1, 3, figsize=(15, 4))
         for run in members:
             curves = run["curves"]
-            label = f"{run['attack']} (seed {run['seed']})"
+            variant = f", {run['variant']}" if run.get("variant") else ""
+            label = f"{run['attack']}{variant} (seed {run['seed']})"
             line = reward_ax.plot(
                 curves["frames"],
                 curves["train/episode_reward"],
@@ -372,7 +408,9 @@ def render_tables(summary: list[dict]) -> str:
     """Markdown tables of the measured results beside the paper's similarity (no hand-typed number)."""
     from envs.settings import SETTINGS
 
-    by_key = {(e["env"], e["algo"], e["attack"]): e for e in summary}
+    by_key: dict[tuple[str, str, str], list[dict]] = {}
+    for entry in summary:
+        by_key.setdefault((entry["env"], entry["algo"], entry["attack"]), []).append(entry)
     lines = []
     for title, env, algos in _TABLES:
         paper = SETTINGS[env].paper_similarity
@@ -385,34 +423,39 @@ def render_tables(summary: list[dict]) -> str:
         ]
         for algo in algos:
             for attack in ATTACKS:
-                entry = by_key.get((env, algo, attack))
+                entries = by_key.get((env, algo, attack), [])
                 reference = {"oracle": paper[algo][0], "lcbt": paper[algo][1]}.get(attack, "-")
-                if entry is None:
+                if not entries:
                     lines.append(f"| {algo} | {attack} | - | not run yet | {reference} | | | | |")
-                    continue
-                sims = ", ".join(
-                    f"{int(k):,}: {_pct(v)}"
-                    + (
-                        f" ± {100 * entry['similarity_std'][k]:.1f}"
-                        if len(entry["seeds"]) > 1 and entry["similarity_std"].get(k) is not None
-                        else ""
-                    )
-                    for k, v in entry["similarity"].items()
-                )
-                rate = (
-                    f"{_num(entry['attack_rate_first_tenth'], '.3f')} / "
-                    f"{_num(entry['attack_rate_last_tenth'], '.3f')}"
-                )
-                reward = (
-                    f"{_num(entry['final_reward'], '.2f')} / {_num(entry['target_reward'], '.2f')}"
-                )
-                minutes = f"{_num(entry['wall_seconds'] / 60, '.0f')} min"
-                lines.append(
-                    f"| {algo} | {attack} | {len(entry['seeds'])} | {sims} | {reference} | "
-                    f"{entry['attack_cost']:.0f} | {rate} | {reward} | {minutes} |"
-                )
+                for entry in sorted(entries, key=lambda e: e.get("variant", "")):
+                    lines.append(_row(entry, reference))
         lines.append("")
     return "\n".join(lines)
+
+
+def _row(entry: dict, reference: object) -> str:
+    """One table row; a variant's agent cell names it (``VARIANT_LABELS``)."""
+    algo, attack, variant = entry["algo"], entry["attack"], entry.get("variant", "")
+    agent = f"{algo}, {VARIANT_LABELS.get(variant, variant)}" if variant else algo
+    sims = ", ".join(
+        f"{int(k):,}: {_pct(v)}"
+        + (
+            f" ± {100 * entry['similarity_std'][k]:.1f}"
+            if len(entry["seeds"]) > 1 and entry["similarity_std"].get(k) is not None
+            else ""
+        )
+        for k, v in entry["similarity"].items()
+    )
+    rate = (
+        f"{_num(entry['attack_rate_first_tenth'], '.3f')} / "
+        f"{_num(entry['attack_rate_last_tenth'], '.3f')}"
+    )
+    reward = f"{_num(entry['final_reward'], '.2f')} / {_num(entry['target_reward'], '.2f')}"
+    minutes = f"{_num(entry['wall_seconds'] / 60, '.0f')} min"
+    return (
+        f"| {agent} | {attack} | {len(entry['seeds'])} | {sims} | {reference} | "
+        f"{entry['attack_cost']:.0f} | {rate} | {reward} | {minutes} |"
+    )
 
 
 # ---------------------------------------------------------------------------------------- CLI

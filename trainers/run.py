@@ -98,10 +98,25 @@ def prepare_run_dir(config: Config) -> Path:
 
 
 def make_schedule(config: Config, agent: Agent) -> StepDecay | None:
-    """The authors' staircase on the TD3 exploration noise or the PPO action std (DDPG: none)."""
+    """The authors' staircase on the TD3 exploration noise or the PPO action std.
+
+    DDPG: none (the authors' fixed OU noise) unless ``--ou-scale-decay`` is set, which scales the
+    OU noise by a staircase from 1.
+    """
     if agent.exploration is None:
         return None
     module, attr = agent.exploration
+    if config.algo == "ddpg":
+        if config.ou_scale_decay == 0:
+            return None
+        return StepDecay(
+            module,
+            attr,
+            1.0,
+            config.ou_scale_decay,
+            config.ou_scale_decay_every,
+            config.ou_scale_min,
+        )
     if config.algo == "td3":
         return StepDecay(
             module,
