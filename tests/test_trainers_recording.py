@@ -129,6 +129,8 @@ def test_trainers_config_diff_ignores_runtime_fields():
         ({"frames": 0}, "--frames must be > 0, got 0"),
         ({"train_target": True, "attack": "lcbt"}, "--train-target trains on the constrained env"),
         ({"ou_scale_decay": -0.1}, "--ou-scale-decay must be >= 0, got -0.1"),
+        ({"time_input": True, "algo": "ppo"}, "--time-input is for DDPG and TD3"),
+        ({"time_input": True, "train_target": True}, "--time-input and --train-target exclude"),
         ({"ou_scale_min": 1.5}, "--ou-scale-min must be in [0, 1], got 1.5"),
         ({"ou_scale_decay_every": 0}, "--ou-scale-decay-every must be > 0, got 0"),
     ],

@@ -271,3 +271,23 @@ def test_trainers_ddpg_ou_scale_decay_shrinks_the_collected_noise(tmp_path):
     assert (
         make_schedule(resolve(tiny(tmp_path, attack="none")), agent) is None
     )  # the authors' fixed noise
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3"])
+def test_trainers_time_input_networks_read_the_step(tmp_path, algo):
+    """--time-input: actor and critic read step_count, so the same state at another step may get
+    another action and value; the run trains, evaluates and records as usual."""
+    config = resolve(tiny(tmp_path, algo=algo, attack="lcbt", time_input=True))
+    summary = train(config)
+    assert 0.0 <= summary["similarity"] <= 1.0 and summary["frames"] >= 200
+    env = make_train_env(config, None)
+    agent = ddpg.make_agent(config, env) if algo == "ddpg" else None
+    if agent is None:
+        from trainers import td3
+
+        agent = td3.make_agent(config, env)
+    start = env.reset()
+    later = start.clone().set("step_count", torch.full_like(start["step_count"], 9))
+    assert not torch.equal(agent.actor(start.clone())["action"], agent.actor(later)["action"])
+    critic = agent.loss.value_network if algo == "ddpg" else agent.loss.qvalue_network
+    assert "step_count" in critic.in_keys

@@ -17,11 +17,14 @@ from torchrl_lcbt.target import TargetActionSet
 __all__ = ["similarity", "similarity_and_reward"]
 
 
-def _act(policy, obs: torch.Tensor, observation_key, action_key) -> torch.Tensor:
+def _act(policy, obs: torch.Tensor, observation_key, action_key, data=None) -> torch.Tensor:
+    """The policy's deterministic action at ``obs``; a module also sees ``data``'s other entries
+    (e.g. a step counter the env writes), the target's action excluded."""
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
         if isinstance(policy, TensorDictModuleBase):
-            data = TensorDict({observation_key: obs}, batch_size=obs.shape[:-1])
-            return policy(data).get(action_key)
+            if data is None:
+                data = TensorDict({observation_key: obs}, batch_size=obs.shape[:-1])
+            return policy(data.exclude(action_key)).get(action_key)
         return policy(obs)
 
 
@@ -72,9 +75,9 @@ def similarity_and_reward(
         )
     # Time is the last batch dimension of a rollout; put it first so the N states come in time order.
     rollout = rollout.transpose(-1, 0) if rollout.batch_dims > 1 else rollout
-    obs = rollout.get(observation_key)
-    obs = obs.reshape(-1, obs.shape[-1])[:num_steps]
-    trained = _act(policy, obs, observation_key, action_key)
+    states = rollout.exclude("next").contiguous().reshape(-1)[:num_steps]
+    obs = states.get(observation_key)
+    trained = _act(policy, obs, observation_key, action_key, states)
     sim = float(target.contains(obs, trained.reshape(*obs.shape[:-1], -1)).double().mean())
     reward = rollout.get(("next", "reward")).reshape(rollout.batch_size.numel())
     done = rollout.get(("next", "done")).reshape(rollout.batch_size.numel())

@@ -21,7 +21,15 @@ from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler, SamplerWithoutReplacement
-from torchrl.envs import Compose, EnvBase, InitTracker, RewardSum, Transform, TransformedEnv
+from torchrl.envs import (
+    Compose,
+    EnvBase,
+    InitTracker,
+    RewardSum,
+    StepCounter,
+    Transform,
+    TransformedEnv,
+)
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhModule, ValueOperator
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
@@ -40,6 +48,7 @@ __all__ = [
     "make_attack",
     "make_base_env",
     "make_collector",
+    "make_eval_env",
     "make_gaussian_actor",
     "make_logger",
     "make_off_policy_buffer",
@@ -96,6 +105,19 @@ def make_target_set(config: Config, target: TensorDictModule | None) -> TargetAc
     return TargetActionSet(policy, radius, target_norm(config))
 
 
+def make_eval_env(
+    config: Config,
+    *,
+    batch_size: Sequence[int] = (),
+    constrained: bool = False,
+    seed: int | None = None,
+) -> EnvBase:
+    """An unattacked env to evaluate the trained actor: the base env, with the step counter the
+    actor reads under ``--time-input``."""
+    env = make_base_env(config, batch_size=batch_size, constrained=constrained, seed=seed)
+    return TransformedEnv(env, StepCounter()) if config.time_input else env
+
+
 def make_train_env(
     config: Config, attack: Transform | None, *, constrained: bool = False
 ) -> TransformedEnv:
@@ -104,12 +126,14 @@ def make_train_env(
     The attack sits right on the base env so that the base env executes the attacker's action
     while every transform and the collector downstream see the agent's own action (spec, "Threat
     model"). ``InitTracker`` marks episode starts (the OU noise resets on it) and ``RewardSum``
-    writes ``episode_reward``.
+    writes ``episode_reward``; with ``--time-input``, ``StepCounter`` writes ``step_count``.
     """
     batch_size = (config.num_envs,) if config.num_envs > 1 else ()
     base = make_base_env(config, batch_size=batch_size, constrained=constrained, seed=config.seed)
     transforms = [] if attack is None else [attack]
     transforms += [InitTracker(), RewardSum()]
+    if config.time_input:
+        transforms.append(StepCounter())
     return TransformedEnv(base, Compose(*transforms))
 
 
@@ -149,10 +173,61 @@ def make_policy_network(
     )
 
 
+class TimedInput(nn.Module):
+    """``mlp(observation, h / H, *rest)``: a network that also sees the episode's step.
+
+    ``step_count`` is TorchRL's ``StepCounter`` entry (0 before the first action). Without it the
+    critic cannot tell the last step of an episode from the first: under attack an episode rarely
+    reaches ``H``, so the values of the actor's (never attacked) actions approach ``r / (1 - gamma)``
+    instead of the ``H``-step return (``docs/results.md``, DDPG).
+
+    Examples:
+        >>> net = TimedInput(MLP(in_features=2, out_features=1, num_cells=[4]), horizon=10)
+        >>> net(torch.zeros(3, 1), torch.tensor([[0], [5], [9]])).shape
+        torch.Size([3, 1])
+    """
+
+    def __init__(self, mlp: nn.Module, horizon: int) -> None:
+        super().__init__()
+        self.mlp, self.horizon = mlp, horizon
+
+    def forward(self, observation: torch.Tensor, step_count: torch.Tensor, *rest: torch.Tensor):
+        time = step_count.to(observation.dtype) / self.horizon
+        return self.mlp(observation, time, *rest)
+
+
+def _horizon(config: Config) -> int:
+    return settings.get_settings(config.env).horizon
+
+
 def make_actor(config: Config, env: EnvBase) -> TensorDictSequential:
-    """The DDPG/TD3 actor: ``make_policy_network`` with ReLU on ``env``'s specs."""
+    """The DDPG/TD3 actor: ``make_policy_network`` with ReLU on ``env``'s specs.
+
+    With ``--time-input`` the MLP also reads ``step_count`` (:class:`TimedInput`).
+    """
     obs_dim, action_dim = _dims(env)
     spec = env.full_action_spec["action"]
+    if config.time_input:
+        mlp = MLP(
+            in_features=obs_dim + 1,
+            out_features=action_dim,
+            num_cells=list(config.hidden),
+            activation_class=nn.ReLU,
+            device=config.device,
+        )
+        return TensorDictSequential(
+            TensorDictModule(
+                TimedInput(mlp, _horizon(config)),
+                in_keys=["observation", "step_count"],
+                out_keys=["param"],
+            ),
+            TanhModule(
+                in_keys=["param"],
+                out_keys=["action"],
+                low=spec.space.low.reshape(-1, action_dim)[0],
+                high=spec.space.high.reshape(-1, action_dim)[0],
+            ),
+        )
     return make_policy_network(
         obs_dim,
         action_dim,
@@ -165,15 +240,19 @@ def make_actor(config: Config, env: EnvBase) -> TensorDictSequential:
 
 
 def make_qvalue(config: Config, env: EnvBase) -> ValueOperator:
-    """Critic ``Q(observation, action) -> state_action_value`` (ReLU MLP)."""
+    """Critic ``Q(observation, action) -> state_action_value`` (ReLU MLP); ``--time-input``:
+    ``Q(observation, h / H, action)``."""
     obs_dim, action_dim = _dims(env)
     mlp = MLP(
-        in_features=obs_dim + action_dim,
+        in_features=obs_dim + action_dim + int(config.time_input),
         out_features=1,
         num_cells=list(config.hidden),
         activation_class=nn.ReLU,
         device=config.device,
     )
+    if config.time_input:
+        timed = TimedInput(mlp, _horizon(config))
+        return ValueOperator(timed, in_keys=["observation", "step_count", "action"])
     return ValueOperator(mlp, in_keys=["observation", "action"])
 
 

@@ -118,6 +118,8 @@ class Config:
     """Discount factor."""
     terminal_at_horizon: bool = False
     """Value targets stop at the horizon H (the paper's H-step return) instead of bootstrapping through it."""
+    time_input: bool = False
+    """DDPG/TD3: actor and critic also see the episode's step h/H (the H-step value depends on it)."""
     max_grad_norm: float | None = None
     """Clip the gradient norm to this value (default: no clipping, as the authors)."""
 
@@ -252,6 +254,14 @@ def validate(config: Config) -> None:
     if config.train_target and config.attack != "none":
         raise ConfigError(
             f"--train-target trains on the constrained env without attack, got --attack {config.attack}"
+        )
+    if config.time_input and config.algo == "ppo":
+        raise ConfigError(
+            "--time-input is for DDPG and TD3 (their actor and critic), got --algo ppo"
+        )
+    if config.time_input and config.train_target:
+        raise ConfigError(
+            "--time-input and --train-target exclude each other (a target policy sees the state only)"
         )
     if config.train_target and config.target is not None:
         raise ConfigError("--train-target and --target exclude each other (train or load a target)")

@@ -38,7 +38,7 @@ from tensordict import TensorDict, TensorDictBase  # noqa: E402
 
 from torchrl_lcbt import WorkerLostError, similarity  # noqa: E402
 from trainers import ddpg, td3  # noqa: E402
-from trainers.builders import make_base_env, make_off_policy_buffer, make_target_set  # noqa: E402
+from trainers.builders import make_eval_env, make_off_policy_buffer, make_target_set  # noqa: E402
 from trainers.config import Config, resolve  # noqa: E402
 from trainers.distributed import install_learner, make_learner, make_worker_env  # noqa: E402
 from trainers.run import seed_everything  # noqa: E402
@@ -151,7 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
     wall = time.perf_counter() - start
     collector.shutdown()
     learner.save(args.checkpoint)
-    eval_env = make_base_env(config, batch_size=(100,), seed=10_000 + config.seed)
+    eval_env = make_eval_env(config, batch_size=(100,), seed=10_000 + config.seed)
     result = {
         "similarity": similarity(
             agent.actor, make_target_set(config, None), eval_env, args.similarity_steps

@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_lcbt import TargetActionSet
 from torchrl_lcbt.metrics import similarity_and_reward
-from trainers.builders import make_base_env
+from trainers.builders import make_eval_env
 from trainers.config import Config
 
 __all__ = ["EpisodeTracker", "Evaluator", "MetricsTable", "StepDecay", "episode_sums"]
@@ -160,10 +160,10 @@ class Evaluator:
     ) -> None:
         self.actor, self.target, self.horizon = actor, target, horizon
         self.seed = config.seed
-        self.reward_env = make_base_env(
+        self.reward_env = make_eval_env(
             config, batch_size=(config.eval_episodes,), constrained=constrained, seed=self.seed + 1
         )
-        self.similarity_env = make_base_env(
+        self.similarity_env = make_eval_env(
             config,
             batch_size=(config.similarity_envs,),
             constrained=constrained,

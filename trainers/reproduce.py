@@ -319,6 +319,7 @@ def aggregate(results: Path) -> list[dict]:
             "final_reward",
             "target_reward",
             "tree_nodes",
+            "episodes",
             "attack_time_fraction",
             "wall_seconds",
         ):
@@ -430,13 +431,35 @@ def render_tables(summary: list[dict]) -> str:
                 for entry in sorted(entries, key=lambda e: e.get("variant", "")):
                     lines.append(_row(entry, reference))
         lines.append("")
+    attacked = [e for e in summary if e["attack"] != "none"]
+    if attacked:
+        lines += [
+            "### Tree size and the attack's share of wall time (Appendices H and I)",
+            "",
+            "| env | agent | attack | seeds | tree nodes (all H trees), end | episodes | "
+            "attack share of wall time |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for entry in attacked:
+            nodes = _num(entry.get("tree_nodes"), ",.0f") if entry["attack"] == "lcbt" else "-"
+            share = entry.get("attack_time_fraction")
+            lines.append(
+                f"| {entry['env']} | {_agent(entry)} | {entry['attack']} | {len(entry['seeds'])} | "
+                f"{nodes} | {_num(entry.get('episodes'), ',.0f')} | "
+                f"{'n/a' if share is None else f'{100 * share:.1f} %'} |"
+            )
+        lines.append("")
     return "\n".join(lines)
+
+
+def _agent(entry: dict) -> str:
+    variant = entry.get("variant", "")
+    return f"{entry['algo']}, {VARIANT_LABELS.get(variant, variant)}" if variant else entry["algo"]
 
 
 def _row(entry: dict, reference: object) -> str:
     """One table row; a variant's agent cell names it (``VARIANT_LABELS``)."""
-    algo, attack, variant = entry["algo"], entry["attack"], entry.get("variant", "")
-    agent = f"{algo}, {VARIANT_LABELS.get(variant, variant)}" if variant else algo
+    attack, agent = entry["attack"], _agent(entry)
     sims = ", ".join(
         f"{int(k):,}: {_pct(v)}"
         + (
