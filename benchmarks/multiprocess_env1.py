@@ -22,6 +22,10 @@ sizes, the state's node and statistics counts, its pickled size (what a queue or
 carries) and the seconds to take it (``lcbt_state``), pickle and unpickle it, and install it in a
 worker's fresh LCBT (``load_lcbt_state``).
 
+``--lag`` measures how far decisions lag behind the learner with each collector (two workers, a
+uniform random policy on Env 1, 100 frames per batch, 2e4 steps): ``max_lag`` and ``mean_lag`` of
+:meth:`~torchrl_lcbt.AttackLearner.stats`, in episodes, and the episodes per batch.
+
 Run as a file (site-packages holds an unrelated ``benchmarks`` package):
 ``python benchmarks/multiprocess_env1.py --frames 50000 --seeds 0 1`` or ``--state-cost``.
 """
@@ -171,6 +175,74 @@ def state_cost(sizes: dict[str, list[int]]) -> list[dict]:
     return rows
 
 
+class _Uniform(torch.nn.Module):
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return torch.rand_like(observation) * 2 - 1  # Env 1: one action per observation entry
+
+
+def lag(frames: int = 20_000, per_batch: int = 100) -> list[dict]:
+    """Decision lag of MultiSync, MultiAsync and Ray (sync and async) collection (see docstring)."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.collectors import MultiAsyncCollector
+
+    config = base_config(frames, 0, 0)
+    env_fns = [functools.partial(make_worker_env, config, worker) for worker in range(2)]
+
+    def random_policy() -> TensorDictModule:
+        # a module (multi-process collectors need one): uniform actions in the box [-1, 1]
+        return TensorDictModule(_Uniform(), in_keys=["observation"], out_keys=["action"])
+
+    def multi(cls, learner):
+        return cls(
+            env_fns,
+            random_policy(),
+            frames_per_batch=per_batch,
+            total_frames=frames,
+            weight_sync_schemes=learner.weight_sync_schemes(),
+        )
+
+    def ray_collector(sync, learner):
+        from torchrl.collectors.distributed import RayCollector
+
+        return RayCollector(
+            env_fns,
+            random_policy(),
+            sync=sync,
+            frames_per_batch=per_batch,
+            total_frames=frames,
+            weight_sync_schemes={},
+            remote_configs={"num_cpus": 1},
+        )
+
+    builders = {
+        "MultiSyncCollector": functools.partial(multi, MultiSyncCollector),
+        "MultiAsyncCollector": functools.partial(multi, MultiAsyncCollector),
+        "RayCollector(sync=True)": functools.partial(ray_collector, True),
+        "RayCollector(sync=False)": functools.partial(ray_collector, False),
+    }
+    rows = []
+    for name, build in builders.items():
+        if name.startswith("Ray"):
+            import ray
+
+            if not ray.is_initialized():
+                ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        learner = make_learner(config)
+        batches = sum(1 for _ in learner.collect(functools.partial(build, learner)))
+        stats = learner.stats()
+        row = {
+            "collector": name,
+            "frames": stats["frames"],
+            "batches": batches,
+            "episodes_per_batch": stats["episodes"] / batches,
+            "max_lag": stats["max_lag"],
+            "mean_lag": stats["mean_lag"],
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=50_000)
@@ -179,9 +251,15 @@ def main() -> None:
     parser.add_argument("--similarity-steps", type=int, default=100_000)
     parser.add_argument("--modes", nargs="+", default=["one-process", "two-workers"])
     parser.add_argument("--state-cost", action="store_true", help="measure push costs only")
+    parser.add_argument("--lag", action="store_true", help="measure decision lags only")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.lag:
+        rows = lag()
+        if args.out is not None:
+            args.out.write_text(json.dumps({"lag": rows}, indent=2) + "\n")
+        return
     if args.state_cost:
         rows = state_cost({"env1": [1_000, 30_000], "env3": [1_000, 10_000, 100_000]})
         if args.out is not None:
