@@ -73,9 +73,9 @@ def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_sett
     """A variant (a change from the authors' agent settings) has its own runs and table rows."""
     table1 = GRIDS["table1"]()
     ddpg = [s for s in table1 if s.algo == "ddpg"]
-    assert {s.variant for s in ddpg} == {"hterm-decay"}
-    assert all("--terminal-at-horizon" in s.options for s in ddpg)
-    assert ddpg[1].name == "slider-ddpg-oracle-hterm-decay-s0"
+    assert {s.variant for s in ddpg} == {"time-hterm-decay"}
+    assert all("--terminal-at-horizon" in s.options and "--time-input" in s.options for s in ddpg)
+    assert ddpg[1].name == "slider-ddpg-oracle-time-hterm-decay-s0"
     assert {s.variant for s in table1 if s.algo == "ppo"} == {""}
 
     def entry(variant, similarity):

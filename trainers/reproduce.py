@@ -68,6 +68,8 @@ _REDUCED = {
 
 
 VARIANTS: dict[str, tuple[str, ...]] = {
+    # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
+    "hterm": ("--terminal-at-horizon",),
     # DDPG's value targets stop at the horizon, and its OU noise scale falls from 1 by 0.05 every
     # 1e4 steps to 0.1 (docs/results.md, "What differs from the paper": with the authors' settings
     # the critic's values grow without bound and the policy collapsed; the fixed noise alone keeps
@@ -81,10 +83,26 @@ VARIANTS: dict[str, tuple[str, ...]] = {
         "--ou-scale-min",
         "0.1",
     ),
+    # The same, and actor and critic see the step h/H: tried on Env 1 after "hterm-decay" also
+    # collapsed between 3e5 and 4e5 steps (the critic's values still grew past the H-step bound).
+    "time-hterm-decay": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--ou-scale-decay",
+        "0.05",
+        "--ou-scale-decay-every",
+        "10000",
+        "--ou-scale-min",
+        "0.1",
+    ),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
-VARIANT_LABELS = {"hterm-decay": "value targets stop at H, decaying OU noise"}
+VARIANT_LABELS = {
+    "hterm": "value targets stop at H",
+    "hterm-decay": "value targets stop at H, decaying OU noise",
+    "time-hterm-decay": "step h/H as input, value targets stop at H, decaying OU noise",
+}
 
 
 def _grid(
@@ -132,7 +150,7 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
         400_000,
         (300_000, 400_000),
         3,
-        variants={"ddpg": "hterm-decay"},
+        variants={"ddpg": "time-hterm-decay"},
     ),
     "table2": lambda: _grid(
         [("vehicle2d", "td3"), ("vehicle2d", "ddpg")], 800_000, (700_000, 800_000), 1
