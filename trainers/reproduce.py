@@ -359,14 +359,17 @@ def plot(results: Path) -> list[Path]:
     img = results / "img"
     img.mkdir(parents=True, exist_ok=True)
     written = []
-    pairs = sorted({(r["env"], r["algo"]) for r in runs})
-    for env, algo in pairs:
-        members = [r for r in runs if r["env"] == env and r["algo"] == algo]
+    groups = sorted({(r["env"], r["algo"], r.get("variant", "")) for r in runs})
+    for env, algo, variant in groups:
+        members = [
+            r
+            for r in runs
+            if r["env"] == env and r["algo"] == algo and r.get("variant", "") == variant
+        ]
         fig, (reward_ax, cost_ax, nodes_ax) = plt.subplots(1, 3, figsize=(15, 4))
         for run in members:
             curves = run["curves"]
-            variant = f", {run['variant']}" if run.get("variant") else ""
-            label = f"{run['attack']}{variant} (seed {run['seed']})"
+            label = f"{run['attack']} (seed {run['seed']})"
             line = reward_ax.plot(
                 curves["frames"],
                 curves["train/episode_reward"],
@@ -390,7 +393,9 @@ def plot(results: Path) -> list[Path]:
         target = _mean([r["target_reward"] for r in members])
         if target is not None:
             reward_ax.axhline(target, ls="--", c="k", label="target policy")
-        reward_ax.set(title=f"{env} / {algo}: episode reward", xlabel="steps")
+        setting = f" ({VARIANT_LABELS.get(variant, variant)})" if variant else ""
+        fig.suptitle(f"{env} / {algo}{setting}", fontsize=10)
+        reward_ax.set(title="episode reward", xlabel="steps")
         cost_ax.set(title="cumulative attack cost |tau|", xlabel="steps")
         nodes_ax.set(title="LCBT tree nodes (all H trees)", xlabel="episodes")
         for ax in (reward_ax, cost_ax, nodes_ax):
@@ -399,7 +404,7 @@ def plot(results: Path) -> list[Path]:
             if ax.get_legend_handles_labels()[0]:
                 ax.legend(fontsize=7)
         fig.tight_layout()
-        path = img / f"{env}-{algo}.png"
+        path = img / (f"{env}-{algo}-{variant}.png" if variant else f"{env}-{algo}.png")
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
