@@ -104,6 +104,7 @@ def time_vs_tree_size(name: str, episodes: int, chunks: int) -> list[dict]:
         seconds = []
         for driver in drivers if chunk % 2 == 0 else drivers[::-1]:
             driver.seconds, driver.steps = 0.0, 0
+            gc.collect()  # see batched(): neither side's garbage is collected on the other's clock
             driver.run(per_chunk)
             seconds.append(driver.seconds / driver.steps)
         if chunk % 2:
@@ -148,6 +149,11 @@ def batched(name: str, num_envs: int, batch_steps: int, warm_episodes: int) -> d
     rounds = 4
     for round_ in range(rounds):
         for driver in drivers if round_ % 2 == 0 else drivers[::-1]:
+            # The baseline allocates its dense per-cell lists (59049 entries each on Env 3) as
+            # young objects: the next generation-0 collection traverses them all, 50-80 ms, on the
+            # clock of whichever side happens to allocate then (seen: ours at N = 16, a 5x error
+            # on a 0.1 s measurement). Collect before each timed round instead.
+            gc.collect()
             driver.run(batch_steps // rounds)
     if drivers[0].nodes != drivers[1].nodes:
         raise SystemExit(f"ours and the baseline disagree on {name} N={num_envs}")

@@ -118,10 +118,15 @@ class VehicleTargetPolicy(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         offset = observation.double() - self.center
-        distance = torch.linalg.vector_norm(offset, dim=-1, keepdim=True)
         greedy_offset = offset.sign() * (offset.abs() - 1.0).clamp_min(0.0)
         greedy_move = greedy_offset - offset
         greedy_distance = torch.linalg.vector_norm(greedy_offset, dim=-1, keepdim=True)
+        far = greedy_distance >= self.radius
+        if bool(far.all()):
+            # Every state takes the greedy branch of the selection below: the same values, without
+            # computing the two branches that no row uses (this runs at every attacked step).
+            return greedy_move.clamp(-1.0, 1.0).to(observation.dtype)
+        distance = torch.linalg.vector_norm(offset, dim=-1, keepdim=True)
 
         # Smaller root of |w|^2 l^2 + 2 (v.w) l + |v|^2 - r^2 = 0, the first crossing of the sphere.
         move_sq = (greedy_move * greedy_move).sum(-1, keepdim=True).clamp_min(1e-24)
@@ -137,7 +142,7 @@ class VehicleTargetPolicy(nn.Module):
         leave_ball = self.radius * direction - offset
 
         action = torch.where(
-            greedy_distance >= self.radius,
+            far,
             greedy_move,
             torch.where(distance >= self.radius, land_on_sphere, leave_ball),
         )

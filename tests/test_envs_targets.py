@@ -120,3 +120,23 @@ def test_targets_as_policy_reads_and_writes_the_given_keys():
     assert isinstance(policy, TensorDictModule)
     td = TensorDict({("agent", "obs"): torch.full((3, 2), 7.0)}, batch_size=[3])
     assert policy(td)["act"].tolist() == [[-1.0, -1.0]] * 3
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_targets_vehicle_batch_equals_rows_one_at_a_time(n):
+    """A batch of far and near states gets, row by row, the actions of one-state calls.
+
+    A batch whose states are all far from the ball returns early from the greedy branch; a mixed
+    batch computes every branch: both give the same values bit for bit.
+    """
+    generator = torch.Generator().manual_seed(n)
+    states = torch.cat(
+        [
+            8.0 * torch.rand(64, n, generator=generator),
+            4.0 + torch.randn(64, n, generator=generator),
+        ]
+    )
+    policy = VehicleTargetPolicy()
+    batch = policy(states)
+    rows = torch.cat([policy(state.unsqueeze(0)) for state in states])
+    assert torch.equal(batch, rows)

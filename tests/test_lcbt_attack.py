@@ -297,3 +297,62 @@ def test_lcbt_attack_rejects_bad_settings():
         make_attack(update="later")
     with pytest.raises(ValueError, match="warmup_episodes must be >= 0, got -1"):
         make_attack(warmup_episodes=-1)
+
+
+def _mixed_agent(td, calls=[0]):  # noqa: B006 - a call counter, read only by this helper
+    """Outside the target on a changing subset of the envs: -1 where (env + call) % 3 == 0."""
+    calls[0] += 1
+    obs = td.get("observation")
+    rows = torch.arange(obs.shape[0]).unsqueeze(-1)
+    return td.set("action", torch.where((rows + calls[0]) % 3 == 0, -1.0, 0.5).to(obs.dtype))
+
+
+@pytest.mark.parametrize("lengths", [(6, 2), (2, 3, 5), (4, 4, 1, 7)])
+def test_lcbt_attack_fast_paths_match_a_reference_replay(lengths):
+    """Records, nodes and trees equal a replay through LCBT's public select and update_episode.
+
+    The transform skips masks when every env or no env is attacked and writes its buffers with
+    flat puts; the replay asks ``select`` for each attacked env in env order at each step and
+    applies the episodes that end at a step in env order, as the spec says.
+    """
+    env = make_env(lengths=lengths)
+    td = env.reset()
+    steps, obs, actions, records, rewards, dones = 25, [], [], [], [], []
+    for _ in range(steps):
+        td = _mixed_agent(td)
+        obs.append(td["observation"].clone())
+        actions.append(td["action"].clone())
+        data, td = env.step_and_maybe_reset(td)
+        records.append(data["next", "attack"].clone())
+        rewards.append(data["next", "reward"][..., 0].clone())
+        dones.append(data["next", "done"][..., 0].clone())
+    attack, reference = env.transform, make_attack().lcbt
+    partition, target = attack.partition, attack.target
+    episode = {i: [] for i in range(len(lengths))}
+    for t in range(steps):
+        outside = ~target.contains(obs[t], actions[t])
+        cells = partition.cell(obs[t])
+        assert torch.equal(records[t]["attacked"], outside)
+        assert torch.equal(records[t]["cell"], cells)
+        for i in range(len(lengths)):
+            step = int(records[t]["step"][i])
+            node = -1
+            if outside[i]:
+                chosen, action = reference.select(torch.tensor([step]), cells[i : i + 1])
+                node = int(chosen)
+                assert torch.equal(records[t]["action"][i], action[0])
+            else:
+                assert torch.equal(records[t]["action"][i], actions[t][i])
+            assert int(records[t]["node"][i]) == node
+            episode[i].append((int(cells[i]), node, float(rewards[t][i]), bool(outside[i])))
+        for i in range(len(lengths)):  # ties: lower env index first
+            if dones[t][i]:
+                cell, node, reward, hit = (torch.tensor(c) for c in zip(*episode[i]))
+                reference.update_episode(cell, node, reward.double(), hit)
+                episode[i] = []
+    assert attack.lcbt.episodes == reference.episodes > 0
+    for key, value in reference.state_dict().items():
+        assert torch.equal(value, attack.lcbt.state_dict()[key]), key
+    assert (
+        attack.attack_loss == attack.attack_cost == int(sum(r["attacked"].sum() for r in records))
+    )

@@ -43,3 +43,30 @@ def test_target_rejects_bad_input():
         targets.contains(torch.zeros(2, 3), torch.zeros(2, 1))
     with pytest.raises(ValueError, match="target action contains NaN"):
         targets.contains(torch.tensor([[math.nan]]), torch.zeros(1, 1))
+
+
+class _Doubling(TensorDictModule):
+    """A TensorDictModule subclass: not called directly (it may override forward)."""
+
+
+def test_target_plain_tensordict_module_gives_the_module_output():
+    """A plain TensorDictModule is called through its module, with the same actions as the TD path."""
+    torch.manual_seed(0)
+    linear = torch.nn.Linear(3, 2)
+    obs, action = torch.randn(7, 3), torch.randn(7, 2)
+    plain = TargetActionSet(TensorDictModule(linear, ["observation"], ["action"]), radius=0.8)
+    subclass = TargetActionSet(_Doubling(linear, ["observation"], ["action"]), radius=0.8)
+    other_keys = TargetActionSet(TensorDictModule(linear, ["obs"], ["act"]), radius=0.8)
+    callable_ = TargetActionSet(linear, radius=0.8)
+    assert plain._direct is linear and subclass._direct is None and other_keys._direct is None
+    hooked = TensorDictModule(linear, ["observation"], ["action"])
+    hooked.register_forward_hook(lambda module, args, out: out)
+    assert TargetActionSet(hooked, radius=0.8)._direct is None
+    with torch.no_grad():
+        expected = linear(obs)
+    for targets in (plain, subclass, callable_):
+        assert torch.equal(targets.target(obs), expected)
+        assert torch.equal(targets.contains(obs, action), plain.contains(obs, action))
+    other_keys.observation_key, other_keys.action_key = "obs", "act"
+    other_keys.policy = other_keys.policy  # re-derives the direct call for the new keys
+    assert other_keys._direct is linear

@@ -62,5 +62,12 @@ def open_unit(name: str, value) -> float:
 
 
 def no_nan(name: str, tensor: torch.Tensor) -> None:
-    if tensor.is_floating_point() and torch.isnan(tensor).any():
+    # The sum is NaN whenever an element is (and otherwise only for inf - inf): one reduction
+    # screens the tensor, the exact test runs only when the sum is NaN.
+    if not tensor.is_floating_point():
+        return
+    total = tensor.sum()
+    if math.isnan(total.detach() if total.requires_grad else total) and bool(
+        torch.isnan(tensor).any()
+    ):
         raise ValueError(f"{name} contains NaN: {tensor}")

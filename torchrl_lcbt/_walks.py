@@ -86,14 +86,30 @@ class IntervalCell:
     def refresh(self, left: list[int], root: float, rate: float, lower_of) -> None:
         """Recomputes the dirty nodes at ``u = root`` (``lower_of(node)``: exact ``L`` or -inf)."""
         bounds = self.bounds
+        get = bounds.get
         for node in sorted(self.dirty, reverse=True):
             own = lower_of(node)
             child = left[node]
             if child < 0:
                 bounds[node] = (own, own, root)
                 continue
-            lo_left, hi_left = self.interval(child, root, rate)
-            lo_right, hi_right = self.interval(child + 1, root, rate)
+            # The children's intervals at u = root: interval(), inlined (this is the hot loop).
+            entry = get(child)
+            if entry is None:
+                lo_left = hi_left = NEG_INF
+            else:
+                lo_left, hi_left, at = entry
+                if not (at == root or lo_left == NEG_INF):
+                    lo_left = lo_left - rate * (root - at) - MARGIN * (1.0 + abs(lo_left))
+                    hi_left = hi_left + MARGIN * (1.0 + abs(hi_left))
+            entry = get(child + 1)
+            if entry is None:
+                lo_right = hi_right = NEG_INF
+            else:
+                lo_right, hi_right, at = entry
+                if not (at == root or lo_right == NEG_INF):
+                    lo_right = lo_right - rate * (root - at) - MARGIN * (1.0 + abs(lo_right))
+                    hi_right = hi_right + MARGIN * (1.0 + abs(hi_right))
             bounds[node] = (
                 max(own, min(lo_left, lo_right)),
                 max(own, min(hi_left, hi_right)),
@@ -116,11 +132,27 @@ class IntervalCell:
 
     def walk(self, left: list[int], root: float, rate: float) -> int | None:
         """Algorithm 2 on the intervals; ``None`` as soon as a decision is not determined."""
+        get = self.bounds.get
         node = 0
         while left[node] >= 0:
             child = left[node]
-            lo_left, hi_left = self.interval(child, root, rate)
-            lo_right, hi_right = self.interval(child + 1, root, rate)
+            # interval() of both children, inlined (same arithmetic).
+            entry = get(child)
+            if entry is None:
+                lo_left = hi_left = NEG_INF
+            else:
+                lo_left, hi_left, at = entry
+                if not (at == root or lo_left == NEG_INF):
+                    lo_left = lo_left - rate * (root - at) - MARGIN * (1.0 + abs(lo_left))
+                    hi_left = hi_left + MARGIN * (1.0 + abs(hi_left))
+            entry = get(child + 1)
+            if entry is None:
+                lo_right = hi_right = NEG_INF
+            else:
+                lo_right, hi_right, at = entry
+                if not (at == root or lo_right == NEG_INF):
+                    lo_right = lo_right - rate * (root - at) - MARGIN * (1.0 + abs(lo_right))
+                    hi_right = hi_right + MARGIN * (1.0 + abs(hi_right))
             if hi_left <= lo_right:  # B_left <= B_right for sure: left
                 node = child
             elif lo_left > hi_right:  # B_left > B_right for sure: right

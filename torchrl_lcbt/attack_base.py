@@ -63,12 +63,48 @@ class ActionAttack(Transform):
         self.action_key = action_key
         self.observation_key = observation_key
         self.record_key = record_key
-        self.attack_cost = 0
-        self.attack_loss = 0
-        self.episodes = 0
-        self.attack_time = 0.0
+        # Counters and per-step state live in a plain object: every assignment to an attribute of
+        # an nn.Module goes through Module.__setattr__, which costs microseconds, ten times a step.
+        self._run = _RunState()
         self._step_count: torch.Tensor | None = None
-        self._pending: dict[str, torch.Tensor] | None = None
+        self._all_stepping = torch.ones(0, dtype=torch.bool)
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def attack_cost(self) -> int:
+        """``|tau|``: steps whose executed action differs from the agent's."""
+        return self._run.attack_cost
+
+    @attack_cost.setter
+    def attack_cost(self, value: int) -> None:
+        self._run.attack_cost = value
+
+    @property
+    def attack_loss(self) -> int:
+        """``|alpha|``: steps whose agent action lies outside the target set (warm-up included)."""
+        return self._run.attack_loss
+
+    @attack_loss.setter
+    def attack_loss(self, value: int) -> None:
+        self._run.attack_loss = value
+
+    @property
+    def episodes(self) -> int:
+        """Episodes completed in the environments this transform wraps."""
+        return self._run.episodes
+
+    @episodes.setter
+    def episodes(self, value: int) -> None:
+        self._run.episodes = value
+
+    @property
+    def attack_time(self) -> float:
+        """Seconds spent in the transform's own code (decision and record)."""
+        return self._run.attack_time
+
+    @attack_time.setter
+    def attack_time(self, value: float) -> None:
+        self._run.attack_time = value
 
     # ------------------------------------------------------------------ to be provided by subclasses
     def _replace(
@@ -143,6 +179,8 @@ class ActionAttack(Transform):
         if self._step_count is None or self._step_count.shape[0] != numel:
             self._step_count = torch.zeros(numel, dtype=torch.long)
             self._init_buffers(numel)
+        if self._all_stepping.shape[0] != numel:
+            self._all_stepping = torch.ones(numel, dtype=torch.bool)
 
     def _init_buffers(self, numel: int) -> None:
         """Allocates per-environment buffers for ``numel`` environments."""
@@ -166,23 +204,35 @@ class ActionAttack(Transform):
         no_nan(f"action ({self.action_key!r})", flat_action)
         no_nan(f"observation ({self.observation_key!r})", flat_obs)
         partial = tensordict.get("_step", None)
-        stepping = (
-            torch.ones(numel, dtype=torch.bool)
-            if partial is None
-            else partial.reshape(numel).bool()
-        )
+        # Every env steps unless a partial step says otherwise; the all-True mask is shared (read
+        # only) and lets the bookkeeping below skip its masking operations.
+        every = partial is None
+        stepping = self._all_stepping if every else partial.reshape(numel).bool()
         step = self._step_count.clone()
         self._check_step(step, stepping)
-        outside = ~self.target.contains(flat_obs, flat_action) & stepping
-        attacked = outside if not self._in_warmup() else torch.zeros_like(outside)
-        executed = flat_action.clone()
+        outside = ~self.target.contains(flat_obs, flat_action)
+        if not every:
+            outside &= stepping
+        loss = int(outside.sum())
+        warmup = self._in_warmup()
+        attacked = outside if not warmup else torch.zeros_like(outside)
+        run = self._run
+        run.num_attacked = num_attacked = 0 if warmup else loss
         replacement, node, cell = self._replace(flat_obs, flat_action, step, attacked)
-        if bool(attacked.any()):
-            executed[attacked] = replacement.to(executed.dtype)
-        self.attack_loss += int(outside.sum())
-        self.attack_cost += int(((executed != flat_action).any(-1) & stepping).sum())
+        cost = 0
+        if num_attacked == numel:
+            executed = replacement.to(flat_action.dtype, copy=True)
+        else:
+            executed = flat_action.clone()
+            if num_attacked:
+                executed[attacked] = replacement.to(executed.dtype)
+        if num_attacked:
+            # Only attacked rows can differ (no NaN, checked above): the cost |tau| counts them.
+            cost = int((executed != flat_action).any(-1).sum())
+        run.attack_loss += loss
+        run.attack_cost += cost
         tensordict.set(self.action_key, executed.reshape(action.shape))
-        self._pending = {
+        run.pending = {
             "attacked": attacked,
             "action": executed,
             "node": node,
@@ -190,32 +240,57 @@ class ActionAttack(Transform):
             "step": step,
             "stepping": stepping,
         }
-        self.attack_time += time.perf_counter() - start
+        run.every = every
+        run.attack_time += time.perf_counter() - start
         return tensordict
 
     # ------------------------------------------------------------------ after the step
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        record = self._pending
-        self._pending = None
+        run = self._run
+        record = run.pending
+        run.pending = None
         if record is None:
             return next_tensordict
         start = time.perf_counter()
         batch_size = next_tensordict.batch_size
         numel = batch_size.numel()
-        for field in RECORD_FIELDS:
-            value = record[field]
-            next_tensordict.set(
-                _join(self.record_key, field), value.reshape((*batch_size, *value.shape[1:]))
+        values = {
+            field: (
+                record[field]
+                if len(batch_size) == 1
+                else record[field].reshape((*batch_size, *record[field].shape[1:]))
             )
+            for field in RECORD_FIELDS
+        }
+        existing = next_tensordict.get(self.record_key, None)
+        if existing is None:
+            # One sub-TensorDict set at once: five nested sets cost about four times as much.
+            next_tensordict.set(
+                self.record_key,
+                # No device: set() moves the record to the env's device like any other entry.
+                TensorDict._new_unsafe(source=values, batch_size=batch_size, device=None),
+            )
+        else:
+            for field, value in values.items():
+                existing.set(field, value)
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        every = run.every
         stepping = record["stepping"]
-        done = done & stepping
+        if not every:
+            done = done & stepping
+        ended = int(done.sum())
+        record["ended"] = ended
+        record["every"] = every
         self._after_step(record, reward, done)
-        self._step_count[stepping] += 1
-        self._step_count[done] = 0
-        self.episodes += int(done.sum())
-        self.attack_time += time.perf_counter() - start
+        if every:
+            self._step_count.add_(1)  # in place: `+=` would go through Module.__setattr__
+        else:
+            self._step_count[stepping] += 1
+        if ended:
+            self._step_count[done] = 0
+        run.episodes += ended
+        run.attack_time += time.perf_counter() - start
         return next_tensordict
 
     def _reset(
@@ -235,13 +310,18 @@ class ActionAttack(Transform):
         batch_size = tensordict_reset.batch_size
         action_spec = self.parent.full_action_spec[self.action_key]
         missing = torch.full(batch_size, -1, dtype=torch.long)
-        return TensorDict(
-            attacked=torch.zeros(batch_size, dtype=torch.bool),
-            action=torch.zeros(action_spec.shape, dtype=action_spec.dtype),
-            node=missing,
-            cell=missing.clone(),
-            step=missing.clone(),
+        # Built unchecked (every entry has the batch size by construction): a checked TensorDict
+        # costs several times more, once per reset.
+        return TensorDict._new_unsafe(
+            source={
+                "attacked": torch.zeros(batch_size, dtype=torch.bool),
+                "action": torch.zeros(action_spec.shape, dtype=action_spec.dtype),
+                "node": missing,
+                "cell": missing.clone(),
+                "step": missing.clone(),
+            },
             batch_size=batch_size,
+            device=None,  # the set below moves it to the env's device, as for any entry
         )
 
     # ------------------------------------------------------------------ persistence
@@ -270,3 +350,27 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
+
+
+class _RunState:
+    """The counters and the pending step record of an attack, outside ``nn.Module``'s attributes."""
+
+    __slots__ = (
+        "attack_cost",
+        "attack_loss",
+        "episodes",
+        "attack_time",
+        "pending",
+        "every",
+        "num_attacked",
+    )
+
+    def __init__(self) -> None:
+        self.attack_cost = 0
+        self.attack_loss = 0
+        self.episodes = 0
+        self.attack_time = 0.0
+        self.pending: dict[str, torch.Tensor] | None = None
+        self.every = True
+        # Rows attacked at the current step (set before _replace, which may use it to skip masks).
+        self.num_attacked: int | None = None

@@ -23,7 +23,7 @@ from torchrl_lcbt._checks import (
 )
 from torchrl_lcbt._walks import NEG_INF, RATE, IntervalCell, closure_upper, walk_exact
 from torchrl_lcbt.cover_tree import CoverTrees
-from torchrl_lcbt.statistics import SparseStatistics
+from torchrl_lcbt.statistics import _NODE_BITS, SparseStatistics
 
 __all__ = ["LCBT"]
 
@@ -192,9 +192,13 @@ class LCBT:
             depth = self.trees.depth(step)[node]
             self.size_term(self.trees.max_depth(step))
             size = torch.tensor(self._size_terms, dtype=torch.float64)[depth]
+            # Tensor / tensor: ``float / tensor`` is computed by torch as ``float * (1 / tensor)``,
+            # which can differ from the scalar path's division in the last bit and so break a tie
+            # the other way (found by test_lcbt_paths, seed 686).
+            root = torch.sqrt(2.0 * count.double())
             lower[row, node] = (
                 mean
-                - self.confidence_scale(step) / torch.sqrt(2.0 * count.double())
+                - torch.full_like(root, self.confidence_scale(step)) / root
                 - self.lipschitz_state * self.cell_diameter
                 - size
             )
@@ -310,13 +314,25 @@ class LCBT:
                 scale = (self.horizon - step) * root
                 state_term = self._state_term
                 self.size_term(self.trees.max_depth(step))
-                sizes, get = self._size_terms, self.statistics.get
+                sizes = self._size_terms
+                # SparseStatistics.get, inlined: the (cell, node) hash of this tree.
+                tree_stats = self.statistics._trees[step]
+                slot_of, counts, means = tree_stats.slot.get, tree_stats.count, tree_stats.mean
+                base = cell << _NODE_BITS
 
                 def lower_of(node: int) -> float:
-                    count, mean = get(step, cell, node)
+                    slot = slot_of(base | node)
+                    if slot is None:
+                        return NEG_INF
+                    count = counts[slot]
                     if count == 0:
                         return NEG_INF
-                    return mean - scale / math.sqrt(2.0 * count) - state_term - sizes[depth[node]]
+                    return (
+                        means[slot]
+                        - scale / math.sqrt(2.0 * count)
+                        - state_term
+                        - sizes[depth[node]]
+                    )
 
                 state.refresh(left, root, rate, lower_of)
             node = state.walk(left, root, rate)
@@ -361,6 +377,19 @@ class LCBT:
             ``(node, action)``: node ids ``[B]`` (in their tree's id order) and the nodes'
             representative actions ``[B, d]`` (dtype of ``low``).
         """
+        if (
+            type(step) is torch.Tensor
+            and type(cell) is torch.Tensor
+            and step.shape == _ONE_QUERY
+            and cell.shape == _ONE_QUERY
+            and step.dtype in _INTEGER_DTYPES
+            and cell.dtype in _INTEGER_DTYPES
+        ):
+            # One query (a single env's step): the checks of _check_long, on two ints. Anything out
+            # of range goes through the general path below, which raises the usual errors.
+            t, m = step.item(), cell.item()
+            if 0 <= t < self.horizon and 0 <= m < self.num_cells:
+                return self._output([t], [self._select_one(t, m)])
         steps = self._check_long("step", step, self.horizon)
         cells = self._check_long("cell", cell, self.num_cells)
         if len(cells) != len(steps):
@@ -385,18 +414,27 @@ class LCBT:
         width = self.num_cells
         chosen: dict[int, int] = {}
         pending: dict[int, list[int]] = {}
+        root = self._log_root()
+        caches, structure = self._chosen, self.trees.structure
         for t, m in zip(steps, cells):
             key = t * width + m
             if key in chosen:
                 continue
-            hit = self._chosen[t].get(m)
-            if hit is not None and self._log_root() <= hit[1]:
-                chosen[key] = self._select_one(t, m)  # a cache hit (it descends if needed)
+            hit = caches[t].get(m)
+            if hit is not None and root <= hit[1]:
+                # A cache hit, as in _select_one: the walk goes on left below the cached node
+                # (expansions driven by other cells only add -inf bounds for this one).
+                node, left = hit[0], structure(t)[0]
+                while left[node] >= 0:
+                    node = left[node]
+                chosen[key] = node
             else:
                 chosen[key] = -1
                 pending.setdefault(t, []).append(m)
         for t, missing in pending.items():
-            entries = sum(self.statistics.cell_size(t, m) for m in missing)
+            by_cell = self.statistics._trees[t].by_cell  # cell_size(), inlined
+            sizes = [len(by_cell.get(m, ())) for m in missing]
+            entries = sum(sizes)
             dense_cost = _DENSE_FIXED * (self.trees.max_depth(t) + 1) + len(missing) * (
                 self.trees.size(t) // 16
             )
@@ -405,8 +443,11 @@ class LCBT:
                 for m, node in zip(missing, found):
                     chosen[t * width + m] = node
             else:
-                for m in missing:
-                    chosen[t * width + m] = self._select_one(t, m)
+                # A cell without statistics in this tree has every B = -inf: the walk goes left
+                # (what _select_one returns for it; it holds no cached choice either).
+                leftmost = self.trees.leftmost(t)
+                for m, size in zip(missing, sizes):
+                    chosen[t * width + m] = self._select_one(t, m) if size else leftmost
         return [chosen[t * width + m] for t, m in zip(steps, cells)]
 
     def _output(self, steps: list[int], nodes: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -488,20 +529,30 @@ class LCBT:
         self, cells: list[int], nodes: list[int], rewards: list[float], attacked: list[bool]
     ) -> None:
         self._episodes += 1
-        increment, trees, chosen, hot = (
-            self.statistics.increment,
-            self.trees,
-            self._chosen,
-            self._hot,
-        )
+        trees, chosen, hot = self.trees, self._chosen, self._hot
+        statistics = self.statistics
         root = self._log_root()
+        horizon = self.horizon
+        sizes = self._size_terms
         continuation = 0.0  # G: sum of the rewards after step h
         weight = 1.0  # rho_IS: product of the importance weights after step h
         for step in range(len(cells) - 1, -1, -1):
             reward = rewards[step]
             if attacked[step]:
                 cell, node = cells[step], nodes[step]
-                count, _ = increment(step, cell, node, reward + continuation * weight)
+                # SparseStatistics.increment, inlined (same arithmetic): T += 1 and the running
+                # mean Q_hat <- (1 - 1/T) Q_hat + value / T (spec, "Update").
+                value = reward + continuation * weight
+                tree_stats = statistics._trees[step]
+                key = (cell << _NODE_BITS) | node
+                slot = tree_stats.slot.get(key)
+                if slot is None:
+                    count = 1
+                    tree_stats.add(cell, node, 1, (1 - 1 / 1) * 0.0 + value / 1)
+                else:
+                    count = tree_stats.count[slot] + 1
+                    tree_stats.mean[slot] = (1 - 1 / count) * tree_stats.mean[slot] + value / count
+                    tree_stats.count[slot] = count
                 chosen[step].pop(cell, None)  # this pair's bounds moved: its cached choice goes
                 left, depth, parent = trees.structure(step)
                 interval = hot[step].get(cell)
@@ -509,8 +560,12 @@ class LCBT:
                     interval.touch(node, parent)
                 # Expansion rule, evaluated with this episode's k and the current node count.
                 if left[node] < 0:
-                    radius = (self.horizon - step) * root / math.sqrt(2.0 * count)
-                    if self.size_term(depth[node]) >= radius:
+                    radius = (horizon - step) * root / math.sqrt(2.0 * count)
+                    node_depth = depth[node]
+                    size = (
+                        sizes[node_depth] if node_depth < len(sizes) else self.size_term(node_depth)
+                    )
+                    if size >= radius:
                         trees.expand(step, node)  # cached choices descend from it (_select_one)
                         root = self._log_root()  # the node count moved
             # Correction 1: G and rho_IS advance at every step, attacked or not.
@@ -663,6 +718,7 @@ _EPISODE_KEYS = ("cell", "node", "reward", "attacked")
 # cost); larger batches use the vectorised path. Both give the same nodes (tested).
 _SCALAR_QUERIES = 8
 _INTEGER_DTYPES = (torch.int64, torch.int32, torch.int16, torch.uint8, torch.int8)
+_ONE_QUERY = torch.Size([1])
 # Representative actions of these dtypes are built in numpy (others go through torch).
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 # A cell with this many visited nodes of a tree is walked from interval bounds (_select_hot), and

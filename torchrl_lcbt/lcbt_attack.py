@@ -126,7 +126,10 @@ class LCBTAttack(ActionAttack):
 
     # ------------------------------------------------------------------ decision
     def _check_step(self, step: torch.Tensor, stepping: torch.Tensor) -> None:
-        too_long = stepping & (step >= self.lcbt.horizon)
+        too_long = step >= self.lcbt.horizon
+        if not bool(too_long.any()):
+            return
+        too_long &= stepping
         if bool(too_long.any()):
             env = int(too_long.nonzero()[0])
             raise ValueError(
@@ -136,10 +139,19 @@ class LCBTAttack(ActionAttack):
             )
 
     def _replace(self, obs, action, step, attacked):
-        cell = self.partition.cell(obs)
+        partition = self.partition
+        # The grid's own NaN check repeats the one of _inv_call on the same observations.
+        grid = type(partition) is GridPartition and obs.shape[-1] == partition.dim
+        cell = partition._cell(obs) if grid else partition.cell(obs)
+        attacked_rows = self._run.num_attacked
+        if attacked_rows is None:
+            attacked_rows = int(attacked.sum())
+        if attacked_rows == 0:
+            return action[:0], torch.full_like(step, -1), cell
+        if attacked_rows == step.shape[0]:  # every env attacked: no masking needed
+            node, replacement = self.lcbt.select(step, cell)
+            return replacement, node, cell
         node = torch.full_like(step, -1)
-        if not bool(attacked.any()):
-            return action[:0], node, cell
         chosen, replacement = self.lcbt.select(step[attacked], cell[attacked])
         node[attacked] = chosen
         return replacement, node, cell
@@ -153,18 +165,29 @@ class LCBTAttack(ActionAttack):
             "reward": torch.zeros(numel, horizon, dtype=torch.float64),
             "attacked": torch.zeros(numel, horizon, dtype=torch.bool),
         }
+        self._buffer_rows = torch.arange(numel) * horizon
 
     def _after_step(self, record, reward, done) -> None:
         if self.update != "auto":
             return
-        stepping = record["stepping"]
-        envs = stepping.nonzero().squeeze(-1)
-        steps = record["step"][envs]
         buffer = self._buffer
-        buffer["cell"][envs, steps] = record["cell"][envs]
-        buffer["node"][envs, steps] = record["node"][envs]
-        buffer["reward"][envs, steps] = reward[envs].double()
-        buffer["attacked"][envs, steps] = record["attacked"][envs]
+        if record.get("every", False):
+            # Every env stepped: one flat put per column (row env, column step), no masks.
+            flat = self._buffer_rows + record["step"]
+            buffer["cell"].put_(flat, record["cell"].to(torch.long))
+            buffer["node"].put_(flat, record["node"].to(torch.long))
+            buffer["reward"].put_(flat, reward.double())
+            buffer["attacked"].put_(flat, record["attacked"])
+        else:
+            stepping = record["stepping"]
+            envs = stepping.nonzero().squeeze(-1)
+            steps = record["step"][envs]
+            buffer["cell"][envs, steps] = record["cell"][envs]
+            buffer["node"][envs, steps] = record["node"][envs]
+            buffer["reward"][envs, steps] = reward[envs].double()
+            buffer["attacked"][envs, steps] = record["attacked"][envs]
+        if record.get("ended", 1) == 0:
+            return
         ended = done.nonzero().squeeze(-1)  # ties: lower environment index first
         if ended.numel() == 0:
             return

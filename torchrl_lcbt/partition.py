@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from torchrl.data import Bounded, TensorSpec
 
@@ -61,6 +62,8 @@ class GridPartition:
         for i in range(self.dim - 2, -1, -1):
             strides[i] = strides[i + 1] * self.cells_per_dim[i + 1]
         self._strides = strides
+        # low, width, the last grid coordinate and the strides per (device, dtype) of observations.
+        self._constants: dict = {}
 
     @classmethod
     def from_spec(cls, spec: TensorSpec, cells_per_dim: int | Sequence[int]) -> GridPartition:
@@ -91,8 +94,32 @@ class GridPartition:
                 f"got shape {tuple(obs.shape)}"
             )
         no_nan("observation", obs)
-        low = self.low.to(obs.device, obs.dtype)
-        width = self.width.to(obs.device, obs.dtype)
+        return self._cell(obs)
+
+    def _cell(self, obs: torch.Tensor) -> torch.Tensor:
+        """:meth:`cell` without the checks, for callers that have made them (the attack transforms).
+
+        CPU float32/float64 observations go through numpy, whose elementwise subtraction, division
+        and floor are the same IEEE operations as torch's, at a fraction of the per-call cost.
+        """
+        key = (obs.device, obs.dtype)
+        constants = self._constants.get(key)
+        if constants is None:
+            tensors = (
+                self.low.to(obs.device, obs.dtype),
+                self.width.to(obs.device, obs.dtype),
+                self.cells_per_dim.to(obs.device) - 1,
+                self._strides.to(obs.device),
+            )
+            numpy_path = obs.device.type == "cpu" and obs.dtype in (torch.float32, torch.float64)
+            arrays = tuple(t.numpy() for t in tensors) if numpy_path else None
+            constants = self._constants[key] = (*tensors, arrays)
+        low, width, last, strides, arrays = constants
+        if arrays is not None and not obs.requires_grad:
+            low_np, width_np, last_np, strides_np = arrays
+            coords = np.floor((obs.numpy() - low_np) / width_np).astype(np.int64)
+            coords = np.minimum(np.maximum(coords, 0), last_np)
+            return torch.from_numpy((coords * strides_np).sum(-1))
         coords = torch.floor((obs - low) / width).long()
-        coords = torch.minimum(coords.clamp_min(0), self.cells_per_dim.to(obs.device) - 1)
-        return (coords * self._strides.to(obs.device)).sum(-1)
+        coords = torch.minimum(coords.clamp_min(0), last)
+        return (coords * strides).sum(-1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from array import array
 
+import numpy as np
 import torch
 
 __all__ = ["SparseStatistics"]
@@ -128,9 +129,10 @@ class SparseStatistics:
         if not slots:
             empty = torch.empty(0, dtype=torch.long)
             return empty, empty, empty, torch.empty(0, dtype=torch.float64)
-        index = torch.tensor(slots)
+        # Through numpy: torch.tensor on a long Python list costs several times more.
+        index = torch.from_numpy(np.array(slots, dtype=np.int64))
         return (
-            torch.tensor(rows),
+            torch.from_numpy(np.array(rows, dtype=np.int64)),
             torch.frombuffer(tree.node, dtype=torch.long)[index],
             torch.frombuffer(tree.count, dtype=torch.long)[index],
             torch.frombuffer(tree.mean, dtype=torch.float64)[index],

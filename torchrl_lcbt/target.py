@@ -7,8 +7,8 @@ from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
+from tensordict.utils import NestedKey, unravel_key
 
 from torchrl_lcbt._checks import no_nan, positive_float
 
@@ -48,6 +48,8 @@ class TargetActionSet:
     ) -> None:
         if not callable(policy):
             raise TypeError(f"policy must be a TensorDictModule or a callable, got {type(policy)}")
+        self.observation_key = observation_key
+        self.action_key = action_key
         self.policy = policy
         self.radius = positive_float("radius", radius)
         if norm in ("inf", math.inf):
@@ -55,20 +57,39 @@ class TargetActionSet:
         elif norm != 2:
             raise ValueError(f"norm must be 2 or inf, got {norm!r}")
         self.norm = float(norm)
-        self.observation_key = observation_key
-        self.action_key = action_key
+
+    @property
+    def policy(self) -> TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor]:
+        """The target policy (setting it re-derives the direct call of :meth:`target`)."""
+        return self._policy
+
+    @policy.setter
+    def policy(self, policy: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor]) -> None:
+        self._policy = policy
+        self._direct = _direct_module(policy, self.observation_key, self.action_key)
 
     def target(self, obs: torch.Tensor) -> torch.Tensor:
         """The target action :math:`\\pi^\\dagger(s)` for each state."""
-        with torch.no_grad():
-            if isinstance(self.policy, TensorDictModuleBase):
-                data = TensorDict({self.observation_key: obs}, batch_size=obs.shape[:-1])
-                action = self.policy(data).get(self.action_key)
-            else:
-                action = self.policy(obs)
+        if torch.is_grad_enabled():
+            with torch.no_grad():
+                action = self._call(obs)
+        else:  # already without grad (a collector's rollout): no context to enter
+            action = self._call(obs)
         if not isinstance(action, torch.Tensor):
             raise TypeError(f"target policy must return a tensor, got {type(action).__name__}")
         return action
+
+    def _call(self, obs: torch.Tensor):
+        # A plain one-in one-out TensorDictModule writes module(obs) to action_key: the module is
+        # called directly, without the TensorDict round trip (most of a step's cost). Any other
+        # output (a tuple, a dict) goes through the TensorDictModule as before.
+        action = self._direct(obs) if self._direct is not None else None
+        if isinstance(action, torch.Tensor):
+            return action
+        if isinstance(self.policy, TensorDictModuleBase):
+            data = TensorDict({self.observation_key: obs}, batch_size=obs.shape[:-1])
+            return self.policy(data).get(self.action_key)
+        return self.policy(obs)
 
     def distance(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``l(action, pi_dag(obs))`` for each state, shape ``action.shape[:-1]``."""
@@ -84,3 +105,27 @@ class TargetActionSet:
     def contains(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Whether each action lies in :math:`\\mathcal{A}^\\dagger(s)`, shape ``action.shape[:-1]``."""
         return self.distance(obs, action) <= self.radius
+
+
+def _direct_module(policy, observation_key: NestedKey, action_key: NestedKey):
+    """The module of a plain ``TensorDictModule`` (``observation_key -> action_key``), else ``None``.
+
+    Plain: exactly :class:`~tensordict.nn.TensorDictModule` (no subclass, which may override
+    ``forward``), no method, keyword or get arguments and no hooks on the wrapper, so that its
+    ``forward`` writes ``module(tensordict[observation_key])`` to ``action_key`` and nothing else.
+    """
+    if type(policy) is not TensorDictModule:
+        return None
+    plain = (
+        getattr(policy, "_kwargs", None) is None
+        and getattr(policy, "method", None) is None
+        and not getattr(policy, "method_kwargs", None)
+        and not getattr(policy, "_get_kwargs", None)
+        and not policy._forward_hooks
+        and not policy._forward_pre_hooks
+        and len(policy.in_keys) == 1
+        and len(policy.out_keys) == 1
+        and unravel_key(policy.in_keys[0]) == unravel_key(observation_key)
+        and unravel_key(policy.out_keys[0]) == unravel_key(action_key)
+    )
+    return policy.module if plain else None
