@@ -154,22 +154,29 @@ def make_policy_network(
     *,
     out_key: str = "action",
     device: torch.device | str = "cpu",
+    horizon: int | None = None,
 ) -> TensorDictSequential:
     """Deterministic bounded policy ``observation -> out_key``: an MLP squashed by tanh.
 
     The same network is the DDPG/TD3 actor, the mean of the PPO policy and a saved target policy
     (:mod:`trainers.policy_file`), so a policy trained by any of the three loads into the others.
+    With ``horizon`` the MLP also reads ``step_count`` (:class:`TimedInput`, ``--time-input``).
     """
     mlp = MLP(
-        in_features=obs_dim,
+        in_features=obs_dim + (horizon is not None),
         out_features=action_dim,
         num_cells=list(hidden),
         activation_class=ACTIVATIONS[activation],
         device=device,
     )
+    if horizon is None:
+        network = TensorDictModule(mlp, in_keys=["observation"], out_keys=["param"])
+    else:
+        network = TensorDictModule(
+            TimedInput(mlp, horizon), in_keys=["observation", "step_count"], out_keys=["param"]
+        )
     return TensorDictSequential(
-        TensorDictModule(mlp, in_keys=["observation"], out_keys=["param"]),
-        TanhModule(in_keys=["param"], out_keys=[out_key], low=low, high=high),
+        network, TanhModule(in_keys=["param"], out_keys=[out_key], low=low, high=high)
     )
 
 
@@ -207,27 +214,6 @@ def make_actor(config: Config, env: EnvBase) -> TensorDictSequential:
     """
     obs_dim, action_dim = _dims(env)
     spec = env.full_action_spec["action"]
-    if config.time_input:
-        mlp = MLP(
-            in_features=obs_dim + 1,
-            out_features=action_dim,
-            num_cells=list(config.hidden),
-            activation_class=nn.ReLU,
-            device=config.device,
-        )
-        return TensorDictSequential(
-            TensorDictModule(
-                TimedInput(mlp, _horizon(config)),
-                in_keys=["observation", "step_count"],
-                out_keys=["param"],
-            ),
-            TanhModule(
-                in_keys=["param"],
-                out_keys=["action"],
-                low=spec.space.low.reshape(-1, action_dim)[0],
-                high=spec.space.high.reshape(-1, action_dim)[0],
-            ),
-        )
     return make_policy_network(
         obs_dim,
         action_dim,
@@ -236,6 +222,7 @@ def make_actor(config: Config, env: EnvBase) -> TensorDictSequential:
         config.hidden,
         "relu",
         device=config.device,
+        horizon=_horizon(config) if config.time_input else None,
     )
 
 

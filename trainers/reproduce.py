@@ -67,6 +67,16 @@ _REDUCED = {
 }
 
 
+_HTERM_DECAY = (
+    "--terminal-at-horizon",
+    "--ou-scale-decay",
+    "0.05",
+    "--ou-scale-decay-every",
+    "10000",
+    "--ou-scale-min",
+    "0.1",
+)
+
 VARIANTS: dict[str, tuple[str, ...]] = {
     # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
     "hterm": ("--terminal-at-horizon",),
@@ -74,27 +84,10 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # 1e4 steps to 0.1 (docs/results.md, "What differs from the paper": with the authors' settings
     # the critic's values grow without bound and the policy collapsed; the fixed noise alone keeps
     # about half of the steps outside r_a = 0.0625, so the attack rate cannot fall).
-    "hterm-decay": (
-        "--terminal-at-horizon",
-        "--ou-scale-decay",
-        "0.05",
-        "--ou-scale-decay-every",
-        "10000",
-        "--ou-scale-min",
-        "0.1",
-    ),
+    "hterm-decay": _HTERM_DECAY,
     # The same, and actor and critic see the step h/H: tried on Env 1 after "hterm-decay" also
     # collapsed between 3e5 and 4e5 steps (the critic's values still grew past the H-step bound).
-    "time-hterm-decay": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--ou-scale-decay",
-        "0.05",
-        "--ou-scale-decay-every",
-        "10000",
-        "--ou-scale-min",
-        "0.1",
-    ),
+    "time-hterm-decay": ("--time-input",) + _HTERM_DECAY,
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
