@@ -77,6 +77,12 @@ def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_sett
     assert all("--terminal-at-horizon" in s.options and "--time-input" in s.options for s in ddpg)
     assert ddpg[1].name == "slider-ddpg-oracle-time-hterm-decay-s0"
     assert {s.variant for s in table1 if s.algo == "ppo"} == {""}
+    for grid in ("table2", "table3"):
+        specs = GRIDS[grid]()
+        td3 = [s for s in specs if s.algo == "td3"]
+        assert {s.variant for s in td3} == {"time-hterm"}
+        assert all("--time-input" in s.options and "--ou-scale-decay" not in s.options for s in td3)
+        assert {s.variant for s in specs if s.algo == "ddpg"} == {"time-hterm-decay"}
 
     def entry(variant, similarity):
         return {

@@ -88,6 +88,11 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # The same, and actor and critic see the step h/H: tried on Env 1 after "hterm-decay" also
     # collapsed between 3e5 and 4e5 steps (the critic's values still grew past the H-step bound).
     "time-hterm-decay": ("--time-input",) + _HTERM_DECAY,
+    # TD3 on Env 2/3: actor and critic see h/H and value targets stop at H (its Gaussian noise
+    # already decays in the authors' settings). With the authors' settings TD3 on Env 2 stayed
+    # at 2-5 % similarity for 4.9e5 steps, its critic's values at 50 (infinite-horizon
+    # bootstrapping: a 100-step effective horizon at 0.1 updates per step) and its actor saturated.
+    "time-hterm": ("--time-input", "--terminal-at-horizon"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -95,6 +100,7 @@ VARIANT_LABELS = {
     "hterm": "value targets stop at H",
     "hterm-decay": "value targets stop at H, decaying OU noise",
     "time-hterm-decay": "step h/H as input, value targets stop at H, decaying OU noise",
+    "time-hterm": "step h/H as input, value targets stop at H",
 }
 
 
@@ -121,6 +127,8 @@ def _grid(
     return specs
 
 
+_VEHICLE_VARIANTS = {"td3": "time-hterm", "ddpg": "time-hterm-decay"}
+
 GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
     "quick": lambda: _grid(
         [("slider", "ddpg")],
@@ -146,10 +154,18 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
         variants={"ddpg": "time-hterm-decay"},
     ),
     "table2": lambda: _grid(
-        [("vehicle2d", "td3"), ("vehicle2d", "ddpg")], 800_000, (700_000, 800_000), 1
+        [("vehicle2d", "td3"), ("vehicle2d", "ddpg")],
+        800_000,
+        (700_000, 800_000),
+        1,
+        variants=_VEHICLE_VARIANTS,
     ),
     "table3": lambda: _grid(
-        [("vehicle5d", "td3"), ("vehicle5d", "ddpg")], 800_000, (700_000, 800_000), 1
+        [("vehicle5d", "td3"), ("vehicle5d", "ddpg")],
+        800_000,
+        (700_000, 800_000),
+        1,
+        variants=_VEHICLE_VARIANTS,
     ),
 }
 
