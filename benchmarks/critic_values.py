@@ -1,18 +1,20 @@
 """What a run's actor and critic believe: actions and values on a grid of states, and Bellman targets.
 
-Loads ``<run>/checkpoint.pt`` of an ``lcbt-train`` run on Env 1 (slider) and prints
+Loads ``<run>/checkpoint.pt`` of an ``lcbt-train`` run and prints
 
-* the actor's (deterministic) action and the target policy's at 9 states ``s`` in
-  ``[-0.95, 0.95]`` (at step 0 under ``--time-input``);
-* DDPG/TD3: ``Q(s, a)`` for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``, and over the last 5000
+* the actor's (deterministic) action and the target policy's at 9 states (slider: ``s`` in
+  ``[-0.95, 0.95]``; Vehicle: ``s_0`` from 0.5 to 7.5, the other coordinates at 1), at step 0
+  under ``--time-input``;
+* DDPG/TD3: ``Q`` (TD3: its first critic) at the actor's and at the target's action (slider:
+  also ``Q(s, a)`` for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``), and over the last 5000
   transitions of the replay buffer the share that is terminal and the mean and largest TD(0)
-  target on the non-terminal ones;
+  target (TD3: ``Q(s, a)``) on the non-terminal ones;
 * PPO: the state value ``V(s)`` and the policy's current standard deviation.
 
-On Env 1 a return is at most ``H = 10`` (reward ``|a| <= 1`` per step), and the target policy's is
-about 6.8, so values well above that are the critic's own growth, not returns.
+A return is at most ``H = 10`` on every env (rewards at most 1 a step; the target policy's is about
+6.8 on Env 1 and 7.7 on Env 2), so values well above that are the critic's own growth, not returns.
 
-Run as a file: ``python benchmarks/critic_values.py runs/reproduce/table1/<run>``.
+Run as a file: ``python benchmarks/critic_values.py runs/reproduce/<grid>/<run>``.
 """
 
 from __future__ import annotations
@@ -40,33 +42,45 @@ def row(name: str, values) -> str:
     return f"{name:15}" + " ".join(f"{v:6.2f}" for v in values)
 
 
+def grid_states(env_name: str) -> torch.Tensor:
+    """Nine states: the slider's ``[-0.95, 0.95]``, or the Vehicle's first coordinate from 0.5 to 7.5
+    with the others at 1 (every one of them outside the unit ball around the centre)."""
+    if env_name == "slider":
+        return torch.linspace(-0.95, 0.95, 9).unsqueeze(-1)
+    dim = envs.get_settings(env_name).state_dim
+    states = torch.ones(9, dim)
+    states[:, 0] = torch.linspace(0.5, 7.5, 9)
+    return states
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="an lcbt-train run folder with checkpoint.pt")
     args = parser.parse_args()
     torch.set_num_threads(1)
     config = load_config(args.run / "config.json")
-    if config.env != "slider" or config.algo not in ALGOS:
-        parser.error(f"needs a DDPG, TD3 or PPO run on slider, got {config.algo} on {config.env}")
+    if config.algo not in ALGOS:
+        parser.error(f"needs a DDPG, TD3 or PPO run, got {config.algo}")
     env = make_train_env(config, make_attack(config, None))
     agent = ALGOS[config.algo].make_agent(config, env)
     checkpoint = torch.load(args.run / "checkpoint.pt", weights_only=False, map_location="cpu")
     agent.loss.load_state_dict(checkpoint["trainer"]["loss_module"])
     loss = agent.loss
-    states = torch.linspace(-0.95, 0.95, 9).unsqueeze(-1)
+    states = grid_states(config.env)
     base = {"observation": states}
     if config.time_input:
         base["step_count"] = torch.zeros(9, 1, dtype=torch.long)
     frames = checkpoint["trainer"]["collector"].get("frames", "?")
     print(f"{args.run} at {frames} frames")
-    target = envs.make_target_policy("slider")
+    target = envs.make_target_policy(config.env)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        actions = agent.actor(TensorDict(dict(base), [9]))["action"].squeeze(-1)
-        print(row("states", states.squeeze(-1).tolist()))
-        print(row("actor action", actions.tolist()))
-        print(
-            row("target action", target(TensorDict(dict(base), [9]))["action"].squeeze(-1).tolist())
-        )
+        actions = agent.actor(TensorDict(dict(base), [9]))["action"]
+        targets = target(TensorDict(dict(base), [9]))["action"]
+        print(row("states", states[:, 0].tolist()) + ("" if states.shape[-1] == 1 else "  (s_0)"))
+        for axis in range(actions.shape[-1]):
+            suffix = "" if actions.shape[-1] == 1 else f" a_{axis}"
+            print(row("actor" + suffix, actions[:, axis].tolist()))
+            print(row("target" + suffix, targets[:, axis].tolist()))
         if config.algo == "ppo":
             values = loss.critic_network(TensorDict(dict(base), [9]))["state_value"].squeeze(-1)
             print(row("V(s)", values.tolist()))
@@ -77,19 +91,32 @@ def main() -> None:
         params = (
             loss.value_network_params if config.algo == "ddpg" else loss.qvalue_network_params[0]
         )
-        for value in (-1.0, -0.7, -0.35, 0.0, 0.35, 0.7, 1.0):
-            data = TensorDict(dict(base, action=torch.full_like(states, value)), [9])
+
+        def q_of(action: torch.Tensor) -> torch.Tensor:
             with params.to_module(critic):
-                q = critic(data)["state_action_value"].squeeze(-1)
-            print(row(f"Q(s, a={value:5.2f})", q.tolist()))
+                data = TensorDict(dict(base, action=action), [9])
+                return critic(data)["state_action_value"].squeeze(-1)
+
+        print(row("Q(s, actor)", q_of(actions).tolist()))
+        print(row("Q(s, target)", q_of(targets).tolist()))
+        if actions.shape[-1] == 1:
+            for value in (-1.0, -0.7, -0.35, 0.0, 0.35, 0.7, 1.0):
+                print(row(f"Q(s, a={value:5.2f})", q_of(torch.full_like(actions, value)).tolist()))
         buffer = make_off_policy_buffer(config)
         buffer.load_state_dict(checkpoint["trainer"]["replay_buffer"]["replay_buffer"])
         data = buffer[-5000:]
-        targets = loss.value_estimator.value_estimate(data.clone()).squeeze(-1)
-    terminal = data["next", "terminated"].squeeze(-1)
+        terminal = data["next", "terminated"].squeeze(-1)
+        if config.algo == "ddpg":
+            bootstrap = loss.value_estimator.value_estimate(data.clone()).squeeze(-1)
+            what = "TD(0) target"
+        else:  # TD3's estimator takes its next values from the loss: the critic's own Q instead
+            with params.to_module(critic):
+                bootstrap = critic(data.clone())["state_action_value"].squeeze(-1)
+            what = "Q(s, a)"
     print(
-        f"last 5000 transitions: terminal {terminal.float().mean():.3f}; TD(0) target on "
-        f"non-terminal ones: mean {targets[~terminal].mean():.2f}, max {targets[~terminal].max():.2f}"
+        f"last 5000 transitions: terminal {terminal.float().mean():.3f}; {what} on "
+        f"non-terminal ones: mean {bootstrap[~terminal].mean():.2f}, "
+        f"max {bootstrap[~terminal].max():.2f}"
     )
 
 
