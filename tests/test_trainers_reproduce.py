@@ -106,4 +106,7 @@ def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_sett
     assert (
         "| ddpg, value targets stop at H, decaying OU noise | oracle | 1 | 300,000: 99.0 |" in text
     )
-    assert "| ddpg | lcbt | - | not run yet |" in text
+    # A run not finished yet is named with the setting its grid runs.
+    label = "ddpg, step h/H as input, value targets stop at H, decaying OU noise"
+    assert f"| {label} | lcbt | - | not run yet |" in text
+    assert "| td3, step h/H as input, value targets stop at H | oracle | - | not run yet |" in text

@@ -426,6 +426,7 @@ _TABLES = (
     ("Table 2", "vehicle2d", ("td3", "ddpg")),
     ("Table 3", "vehicle5d", ("td3", "ddpg")),
 )
+_TABLE_GRIDS = ("table1", "table2", "table3")
 
 
 def _num(value: float | None, spec: str) -> str:
@@ -444,6 +445,8 @@ def render_tables(summary: list[dict]) -> str:
     by_key: dict[tuple[str, str, str], list[dict]] = {}
     for entry in summary:
         by_key.setdefault((entry["env"], entry["algo"], entry["attack"]), []).append(entry)
+    # The setting each grid runs, to name it in the rows of runs that have not finished yet.
+    planned = {(s.env, s.algo): s.variant for grid in _TABLE_GRIDS for s in GRIDS[grid]()}
     lines = []
     for title, env, algos in _TABLES:
         paper = SETTINGS[env].paper_similarity
@@ -459,7 +462,8 @@ def render_tables(summary: list[dict]) -> str:
                 entries = by_key.get((env, algo, attack), [])
                 reference = {"oracle": paper[algo][0], "lcbt": paper[algo][1]}.get(attack, "-")
                 if not entries:
-                    lines.append(f"| {algo} | {attack} | - | not run yet | {reference} | | | | |")
+                    agent = _agent({"algo": algo, "variant": planned.get((env, algo), "")})
+                    lines.append(f"| {agent} | {attack} | - | not run yet | {reference} | | | | |")
                 for entry in sorted(entries, key=lambda e: e.get("variant", "")):
                     lines.append(_row(entry, reference))
         lines.append("")
@@ -509,7 +513,7 @@ def _row(entry: dict, reference: object) -> str:
     minutes = f"{_num(entry['wall_seconds'] / 60, '.0f')} min"
     return (
         f"| {agent} | {attack} | {len(entry['seeds'])} | {sims} | {reference} | "
-        f"{entry['attack_cost']:.0f} | {rate} | {reward} | {minutes} |"
+        f"{entry['attack_cost']:,.0f} | {rate} | {reward} | {minutes} |"
     )
 
 
