@@ -303,16 +303,17 @@ def _mixed_agent(td, calls=[0]):  # noqa: B006 - a call counter, read only by th
     """Outside the target on a changing subset of the envs: -1 where (env + call) % 3 == 0."""
     calls[0] += 1
     obs = td.get("observation")
-    rows = torch.arange(obs.shape[0]).unsqueeze(-1)
-    return td.set("action", torch.where((rows + calls[0]) % 3 == 0, -1.0, 0.5).to(obs.dtype))
+    rows = torch.arange(obs.reshape(-1, 1).shape[0]).unsqueeze(-1)  # an unbatched env is env 0
+    action = torch.where((rows + calls[0]) % 3 == 0, -1.0, 0.5).to(obs.dtype)
+    return td.set("action", action.reshape(obs.shape))
 
 
-@pytest.mark.parametrize("lengths", [(6, 2), (2, 3, 5), (4, 4, 1, 7)])
+@pytest.mark.parametrize("lengths", [(3,), (7,), (6, 2), (2, 3, 5), (4, 4, 1, 7)])
 def test_lcbt_attack_fast_paths_match_a_reference_replay(lengths):
     """Records, nodes and trees equal a replay through LCBT's public select and update_episode.
 
     The transform skips masks when every env or no env is attacked and writes its buffers with
-    flat puts; the replay asks ``select`` for each attacked env in env order at each step and
+    flat puts, and a single env takes a path of its own on Python scalars; the replay asks ``select`` for each attacked env in env order at each step and
     applies the episodes that end at a step in env order, as the spec says.
     """
     env = make_env(lengths=lengths)
@@ -326,6 +327,10 @@ def test_lcbt_attack_fast_paths_match_a_reference_replay(lengths):
         records.append(data["next", "attack"].clone())
         rewards.append(data["next", "reward"][..., 0].clone())
         dones.append(data["next", "done"][..., 0].clone())
+    if len(lengths) == 1:  # an unbatched env (the one-env path): as a batch of one
+        obs, actions = [o.unsqueeze(0) for o in obs], [a.unsqueeze(0) for a in actions]
+        records = [r.unsqueeze(0) for r in records]
+        rewards, dones = [r.reshape(1) for r in rewards], [d.reshape(1) for d in dones]
     attack, reference = env.transform, make_attack().lcbt
     partition, target = attack.partition, attack.target
     episode = {i: [] for i in range(len(lengths))}

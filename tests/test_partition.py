@@ -2,8 +2,11 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from torchrl.data import Bounded, Unbounded
 
 from torchrl_lcbt import GridPartition
@@ -47,3 +50,47 @@ def test_partition_rejects_bad_input():
         GridPartition([0.0], [1.0], 0)
     with pytest.raises(ValueError, match="one entry per observation dimension \\(2\\), got 3"):
         GridPartition([0.0, 0.0], [1.0, 1.0], [2, 2, 2])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    data=st.data(),
+    dim=st.integers(1, 3),
+    cells=st.integers(1, 9),
+    double=st.booleans(),
+)
+def test_partition_one_state_path_matches_the_tensor_paths(data, dim, cells, double):
+    """_cell_one (Python numbers, used by the attacks for one env) gives the tensor paths' cell.
+
+    States are drawn on and a few ulps around the grid lines, inside and outside the box, where a
+    float32 rounding difference would move a state to the neighbouring cell.
+    """
+    dtype = torch.float64 if double else torch.float32
+    np_dtype = np.float64 if double else np.float32
+    bounds = st.floats(-10.0, 10.0, allow_nan=False, width=32)
+    low = data.draw(st.lists(bounds, min_size=dim, max_size=dim))
+    size = data.draw(st.lists(st.floats(0.125, 20.0, width=32), min_size=dim, max_size=dim))
+    grid = GridPartition(low, [a + b for a, b in zip(low, size)], cells_per_dim=cells)
+    width = grid.width.to(dtype).numpy()
+    row = []
+    for i in range(dim):
+        line = np_dtype(
+            grid.low.to(dtype).numpy()[i] + data.draw(st.integers(-2, cells + 2)) * width[i]
+        )
+        for _ in range(data.draw(st.integers(-3, 3)) % 7):
+            line = np.nextafter(line, np_dtype(np.inf if data.draw(st.booleans()) else -np.inf))
+        row.append(float(line))
+    obs = torch.tensor([row], dtype=dtype)
+    expected = int(grid.cell(obs)[0])
+    assert grid._cell_one(obs.tolist()[0], dtype) == expected
+    torch_path = grid._cell(obs.clone().requires_grad_())  # the torch (non-numpy) branch
+    assert int(torch_path[0]) == expected
+
+
+def test_partition_one_state_path_declines_what_it_cannot_compute_exactly():
+    """Non-finite states, states beyond float32's range and other dtypes go to the tensor path."""
+    grid = GridPartition([0.0], [1.0], cells_per_dim=4)
+    assert grid._cell_one([math.inf], torch.float32) is None
+    assert grid._cell_one([1e39], torch.float32) is None
+    assert grid._cell_one([0.5], torch.float16) is None
+    assert grid._cell_one([0.5], torch.float64) == 2

@@ -11,9 +11,11 @@ so that a walk costs ``O(depth)`` instead of ``O(closure)``:
   ``[lo - (H - t)(u - u0) / sqrt(2), hi]``, widened by a rounding margin.
 - After an update of one node, only that node and its ancestors move: they are recomputed from their
   own exact ``L`` and their children's intervals (max and min are exact on floats).
-- A walk decision ``B_left <= B_right`` is taken from the intervals when they do not overlap;
-  otherwise the whole closure is recomputed exactly at the current ``u`` and the decision taken on
-  exact values, so the walk returns exactly the node the exact computation would.
+- A walk decision ``B_left <= B_right`` is taken from the intervals when they do not overlap.
+  Otherwise the walk stops at that node; :meth:`IntervalCell.settle` recomputes exactly, at the
+  current ``u``, only the closure below it (both children's subtrees: near-ties are mostly deep),
+  and the walk is repeated. Decisions above the stopping node were certain and every value below it
+  is exact, so the walk returns exactly the node the exact computation would.
 """
 
 from __future__ import annotations
@@ -65,11 +67,13 @@ def walk_exact(upper: dict[int, float], left: list[int]) -> tuple[int, float]:
 class IntervalCell:
     """Interval bounds ``node -> (lo, hi, u)`` of one (step, cell)'s closure, and its dirty nodes."""
 
-    __slots__ = ("bounds", "dirty")
+    __slots__ = ("bounds", "dirty", "stuck")
 
     def __init__(self) -> None:
         self.bounds: dict[int, tuple[float, float, float]] = {}
         self.dirty: set[int] = set()
+        # The node at which the last walk could not decide between its children (-1: none).
+        self.stuck = -1
 
     def reset(self, upper: dict[int, float], root: float) -> None:
         """Exact bounds at ``u = root``."""
@@ -158,5 +162,39 @@ class IntervalCell:
             elif lo_left > hi_right:  # B_left > B_right for sure: right
                 node = child + 1
             else:
+                self.stuck = node
                 return None
         return node
+
+    def settle(self, top: int, left: list[int], root: float, lower_of) -> None:
+        """Exact ``B`` at ``u = root`` of every closure node in the subtree of ``top``.
+
+        A node without an entry has no visited node below it (the closure is closed upwards), so
+        its ``B`` is ``-inf``; the others are recomputed children first, with the arithmetic of
+        :func:`closure_upper`. Ancestors of ``top`` keep their intervals, which still hold.
+        """
+        bounds = self.bounds
+        order = []
+        stack = [top]
+        while stack:  # pre-order over the subtree's closure nodes
+            node = stack.pop()
+            order.append(node)
+            child = left[node]
+            if child >= 0:
+                if child in bounds:
+                    stack.append(child)
+                if child + 1 in bounds:
+                    stack.append(child + 1)
+        get = bounds.get
+        for node in reversed(order):  # children before their parents
+            own = lower_of(node)
+            child = left[node]
+            if child < 0:
+                bounds[node] = (own, own, root)
+                continue
+            entry = get(child)
+            b_left = NEG_INF if entry is None else entry[0]
+            entry = get(child + 1)
+            b_right = NEG_INF if entry is None else entry[0]
+            value = max(own, min(b_left, b_right))
+            bounds[node] = (value, value, root)

@@ -116,6 +116,45 @@ class ActionAttack(Transform):
     def _check_step(self, step: torch.Tensor, stepping: torch.Tensor) -> None:
         """Raises before anything changes when a step index is out of range."""
 
+    def _check_step_one(self, step: int) -> None:
+        """:meth:`_check_step` for one environment at step ``step``."""
+        self._check_step(torch.tensor([step]), self._all_stepping)
+
+    def _replace_one(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        step: int,
+        attacked: bool,
+        obs_row: list[float],
+    ) -> tuple[torch.Tensor | None, int, int]:
+        """:meth:`_replace` for one environment: ``(replacement [1, d] or None, node, cell)``.
+
+        ``obs_row`` is ``obs[0]`` as Python numbers. The default goes through :meth:`_replace`;
+        subclasses may answer in plain Python.
+        """
+        replacement, node, cell = self._replace(
+            obs, action, torch.tensor([step]), torch.tensor([attacked])
+        )
+        return (replacement if attacked else None), int(node[0]), int(cell[0])
+
+    def _after_step_one(
+        self,
+        record: dict[str, torch.Tensor],
+        values: tuple[int, int, int, bool],
+        reward: float,
+        done: bool,
+    ) -> None:
+        """:meth:`_after_step` for one environment; ``values`` is ``(step, node, cell, attacked)``.
+
+        ``record`` holds the entries in the env's batch shape; the default hands :meth:`_after_step`
+        the flat record of the general path.
+        """
+        flat = {field: record[field].reshape(1) for field in RECORD_FIELDS if field != "action"}
+        flat["action"] = record["action"].reshape(1, -1)
+        flat.update(stepping=self._all_stepping, ended=int(done), every=True)
+        self._after_step(flat, torch.tensor([reward], dtype=torch.float64), torch.tensor([done]))
+
     def _after_step(
         self, record: dict[str, torch.Tensor], reward: torch.Tensor, done: torch.Tensor
     ):
@@ -201,9 +240,11 @@ class ActionAttack(Transform):
         numel = batch_size.numel()
         flat_action = action.reshape(numel, -1)
         flat_obs = obs.reshape(numel, -1)
+        partial = tensordict.get("_step", None)
+        if numel == 1 and partial is None:
+            return self._inv_one(tensordict, action, flat_obs, flat_action, start)
         no_nan(f"action ({self.action_key!r})", flat_action)
         no_nan(f"observation ({self.observation_key!r})", flat_obs)
-        partial = tensordict.get("_step", None)
         # Every env steps unless a partial step says otherwise; the all-True mask is shared (read
         # only) and lets the bookkeeping below skip its masking operations.
         every = partial is None
@@ -244,6 +285,68 @@ class ActionAttack(Transform):
         run.attack_time += time.perf_counter() - start
         return tensordict
 
+    def _inv_one(
+        self,
+        tensordict: TensorDictBase,
+        action: torch.Tensor,
+        flat_obs: torch.Tensor,
+        flat_action: torch.Tensor,
+        start: float,
+    ) -> TensorDictBase:
+        """:meth:`_inv_call` for a single environment that steps: the same decision and record.
+
+        The bookkeeping is done on Python scalars (a torch call on a one-element tensor costs
+        microseconds, a step of the general path makes dozens); the target set, the replacement
+        and the executed action stay tensors, so every value is the one the general path computes
+        (tested against it).
+        """
+        # The NaN checks of the general path, on the rows as Python numbers (x != x: NaN).
+        action_row, obs_row = flat_action.tolist()[0], flat_obs.tolist()[0]
+        if any(x != x for x in action_row):
+            no_nan(f"action ({self.action_key!r})", flat_action)
+        if any(x != x for x in obs_row):
+            no_nan(f"observation ({self.observation_key!r})", flat_obs)
+        step = self._step_count.item()
+        self._check_step_one(step)
+        inside = self.target._contains_one(flat_obs, flat_action)
+        attacked = not inside and not self._in_warmup()
+        run = self._run
+        run.num_attacked = int(attacked)
+        replacement, node, cell = self._replace_one(flat_obs, flat_action, step, attacked, obs_row)
+        cost = 0
+        if attacked:
+            executed = replacement.to(flat_action.dtype, copy=True)
+            # No NaN on either side (checked): equal values mean nothing was changed.
+            cost = 0 if torch.equal(executed, flat_action) else 1
+        else:
+            executed = flat_action.clone()
+        run.attack_loss += 0 if inside else 1
+        run.attack_cost += cost
+        executed = executed.reshape(action.shape)
+        tensordict.set(self.action_key, executed)
+        # The record's entries, made in the env's batch shape (views of one tensor for the ids).
+        batch_size = tensordict.batch_size
+        ids = torch.tensor([node, cell, step])
+        if not batch_size:
+            flag, node_id, cell_id, step_id = torch.tensor(attacked), ids[0], ids[1], ids[2]
+        else:
+            flag, node_id, cell_id, step_id = torch.tensor([attacked]), ids[0:1], ids[1:2], ids[2:3]
+            if len(batch_size) > 1:
+                flag, node_id, cell_id, step_id = (
+                    x.reshape(batch_size) for x in (flag, node_id, cell_id, step_id)
+                )
+        run.pending = {
+            "attacked": flag,
+            "action": executed,
+            "node": node_id,
+            "cell": cell_id,
+            "step": step_id,
+            "one": (step, node, cell, attacked),
+        }
+        run.every = True
+        run.attack_time += time.perf_counter() - start
+        return tensordict
+
     # ------------------------------------------------------------------ after the step
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         run = self._run
@@ -254,25 +357,43 @@ class ActionAttack(Transform):
         start = time.perf_counter()
         batch_size = next_tensordict.batch_size
         numel = batch_size.numel()
-        values = {
-            field: (
-                record[field]
-                if len(batch_size) == 1
-                else record[field].reshape((*batch_size, *record[field].shape[1:]))
-            )
-            for field in RECORD_FIELDS
-        }
+        one = record.get("one")
+        if one is not None:  # _inv_one made the entries in the batch shape
+            values = {field: record[field] for field in RECORD_FIELDS}
+        else:
+            values = {
+                field: (
+                    record[field]
+                    if len(batch_size) == 1
+                    else record[field].reshape((*batch_size, *record[field].shape[1:]))
+                )
+                for field in RECORD_FIELDS
+            }
         existing = next_tensordict.get(self.record_key, None)
         if existing is None:
             # One sub-TensorDict set at once: five nested sets cost about four times as much.
             next_tensordict.set(
                 self.record_key,
-                # No device: set() moves the record to the env's device like any other entry.
-                TensorDict._new_unsafe(source=values, batch_size=batch_size, device=None),
+                TensorDict._new_unsafe(
+                    source=values, batch_size=batch_size, device=_record_device(next_tensordict)
+                ),
             )
         else:
             for field, value in values.items():
                 existing.set(field, value)
+        if one is not None:
+            # One environment (_inv_one): the reward and done as Python scalars.
+            reward = next_tensordict.get(self.parent.reward_key)
+            reward = reward.item() if reward.numel() == 1 else reward.reshape(-1)[0].item()
+            ended = bool(next_tensordict.get("done").any())
+            self._after_step_one(record, one, reward, ended)
+            if ended:
+                self._step_count.zero_()
+                run.episodes += 1
+            else:
+                self._step_count.add_(1)
+            run.attack_time += time.perf_counter() - start
+            return next_tensordict
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
         every = run.every
@@ -321,7 +442,7 @@ class ActionAttack(Transform):
                 "step": missing.clone(),
             },
             batch_size=batch_size,
-            device=None,  # the set below moves it to the env's device, as for any entry
+            device=_record_device(tensordict_reset),
         )
 
     # ------------------------------------------------------------------ persistence
@@ -350,6 +471,17 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
+
+
+def _record_device(tensordict: TensorDictBase) -> torch.device | None:
+    """The device to build a record with, for a ``set`` into ``tensordict``.
+
+    The record's tensors are made on the CPU. Into a CPU tensordict, a record built with that
+    device is set as it is; one without a device would be moved first (a copy of the sub-tensordict
+    and a ``to`` per entry: about 0.2 ms a step). For any other device, ``None``: ``set`` moves it.
+    """
+    device = tensordict.device
+    return device if device is not None and device.type == "cpu" else None
 
 
 class _RunState:

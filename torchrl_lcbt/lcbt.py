@@ -309,41 +309,44 @@ class LCBT:
         left, depth, parent = self.trees.structure(step)
         rate = RATE * (self.horizon - step)
         state = hot.get(cell)
-        if state is not None:
-            if state.dirty:
-                scale = (self.horizon - step) * root
-                state_term = self._state_term
-                self.size_term(self.trees.max_depth(step))
-                sizes = self._size_terms
-                # SparseStatistics.get, inlined: the (cell, node) hash of this tree.
-                tree_stats = self.statistics._trees[step]
-                slot_of, counts, means = tree_stats.slot.get, tree_stats.count, tree_stats.mean
-                base = cell << _NODE_BITS
-
-                def lower_of(node: int) -> float:
-                    slot = slot_of(base | node)
-                    if slot is None:
-                        return NEG_INF
-                    count = counts[slot]
-                    if count == 0:
-                        return NEG_INF
-                    return (
-                        means[slot]
-                        - scale / math.sqrt(2.0 * count)
-                        - state_term
-                        - sizes[depth[node]]
-                    )
-
-                state.refresh(left, root, rate, lower_of)
-            node = state.walk(left, root, rate)
-            if node is not None:
-                return node
-        else:
+        if state is None:
             if len(hot) >= _HOT_CELLS:
                 hot.clear()
             state = hot[cell] = IntervalCell()
-        state.reset(closure_upper(self._lower(step, cell, root), left, parent), root)
-        return state.walk(left, root, rate)
+            state.reset(closure_upper(self._lower(step, cell, root), left, parent), root)
+            return state.walk(left, root, rate)
+        lower_of = self._lower_of(step, cell, root, depth)
+        if state.dirty:
+            state.refresh(left, root, rate, lower_of)
+        node = state.walk(left, root, rate)
+        if node is None:
+            # Undecided at state.stuck: settle the closure below it exactly, and walk again (the
+            # decisions above it were certain; everything below is now exact).
+            state.settle(state.stuck, left, root, lower_of)
+            node = state.walk(left, root, rate)
+        return node
+
+    def _lower_of(self, step: int, cell: int, root: float, depth: list[int]):
+        """``node -> L`` of one (step, cell) at ``u = root`` (``-inf`` without statistics)."""
+        scale = (self.horizon - step) * root
+        state_term = self._state_term
+        self.size_term(self.trees.max_depth(step))
+        sizes = self._size_terms
+        # SparseStatistics.get, inlined: the (cell, node) hash of this tree.
+        tree_stats = self.statistics._trees[step]
+        slot_of, counts, means = tree_stats.slot.get, tree_stats.count, tree_stats.mean
+        base = cell << _NODE_BITS
+
+        def lower_of(node: int) -> float:
+            slot = slot_of(base | node)
+            if slot is None:
+                return NEG_INF
+            count = counts[slot]
+            if count == 0:
+                return NEG_INF
+            return means[slot] - scale / math.sqrt(2.0 * count) - state_term - sizes[depth[node]]
+
+        return lower_of
 
     # ------------------------------------------------------------------ WorTraverse
     def _walk(self, step: int, upper: torch.Tensor) -> torch.Tensor:
@@ -389,7 +392,8 @@ class LCBT:
             # of range goes through the general path below, which raises the usual errors.
             t, m = step.item(), cell.item()
             if 0 <= t < self.horizon and 0 <= m < self.num_cells:
-                return self._output([t], [self._select_one(t, m)])
+                node, action = self._select_pair(t, m)
+                return torch.tensor([node]), action
         steps = self._check_long("step", step, self.horizon)
         cells = self._check_long("cell", cell, self.num_cells)
         if len(cells) != len(steps):
@@ -402,6 +406,19 @@ class LCBT:
         else:
             nodes = self._select_many(steps, cells)
         return self._output(steps, nodes)
+
+    def _select_pair(self, step: int, cell: int) -> tuple[int, torch.Tensor]:
+        """One query on Python ints: ``(node, action [1, d])``, as :meth:`select` computes them."""
+        if not (0 <= step < self.horizon and 0 <= cell < self.num_cells):
+            # The general path raises the usual errors.
+            self._check_long("step", torch.tensor([step]), self.horizon)
+            self._check_long("cell", torch.tensor([cell]), self.num_cells)
+        node = self._select_one(step, cell)
+        if self.representative == "center" and self._np_dtype is not None:
+            # _output's centre path for one row (same float64 centre, same cast to the dtype).
+            row = np.array([self.trees.py_centers(step)[node]], dtype=self._np_dtype)
+            return node, torch.from_numpy(row)
+        return node, self._output([step], [node])[1]
 
     def _select_many(self, steps: list[int], cells: list[int]) -> list[int]:
         """Many queries: each distinct (step, cell) once, by the scalar walk or the dense path.

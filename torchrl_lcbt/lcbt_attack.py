@@ -138,6 +138,24 @@ class LCBTAttack(ActionAttack):
                 f"(e.g. with torchrl's StepCounter(max_steps={self.lcbt.horizon}))"
             )
 
+    def _check_step_one(self, step: int) -> None:
+        if step >= self.lcbt.horizon:
+            self._check_step(torch.tensor([step]), self._all_stepping)  # raises the usual error
+
+    def _replace_one(self, obs, action, step, attacked, obs_row):
+        partition = self.partition
+        cell = None
+        if type(partition) is GridPartition and obs.shape[-1] == partition.dim:
+            cell = partition._cell_one(obs_row, obs.dtype)
+            if cell is None:
+                cell = int(partition._cell(obs)[0])
+        else:
+            cell = int(partition.cell(obs)[0])
+        if not attacked:
+            return None, -1, cell
+        node, replacement = self.lcbt._select_pair(step, cell)
+        return replacement, node, cell
+
     def _replace(self, obs, action, step, attacked):
         partition = self.partition
         # The grid's own NaN check repeats the one of _inv_call on the same observations.
@@ -166,6 +184,32 @@ class LCBTAttack(ActionAttack):
             "attacked": torch.zeros(numel, horizon, dtype=torch.bool),
         }
         self._buffer_rows = torch.arange(numel) * horizon
+        self._set_views()
+
+    def _set_views(self) -> None:
+        self._buffer_views = tuple(self._buffer[key].numpy() for key in _BUFFER_KEYS)
+
+    def _after_step_one(self, record, values, reward, done) -> None:
+        if self.update != "auto":
+            return
+        step, node, cell, attacked = values
+        # Numpy views of the (CPU) episode buffers: the same memory, at a fraction of the cost
+        # of a torch call per element.
+        cells, nodes, rewards, flags = self._buffer_views
+        cells[0, step], nodes[0, step], rewards[0, step], flags[0, step] = (
+            cell,
+            node,
+            reward,
+            attacked,
+        )
+        if done:
+            length = step + 1
+            self.lcbt._update_lists(
+                [cells[0, :length].tolist()],
+                [nodes[0, :length].tolist()],
+                [rewards[0, :length].tolist()],
+                [flags[0, :length].tolist()],
+            )
 
     def _after_step(self, record, reward, done) -> None:
         if self.update != "auto":
@@ -212,6 +256,7 @@ class LCBTAttack(ActionAttack):
         self.lcbt.load_state_dict(state["lcbt"])
         if "buffer" in state:
             self._buffer = {key: value.clone() for key, value in state["buffer"].items()}
+            self._set_views()
 
 
 _BUFFER_KEYS = ("cell", "node", "reward", "attacked")

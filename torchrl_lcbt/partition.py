@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Sequence
 
 import numpy as np
@@ -64,6 +66,8 @@ class GridPartition:
         self._strides = strides
         # low, width, the last grid coordinate and the strides per (device, dtype) of observations.
         self._constants: dict = {}
+        # The same as Python numbers, per dtype, for _cell_one.
+        self._row_constants: dict = {}
 
     @classmethod
     def from_spec(cls, spec: TensorSpec, cells_per_dim: int | Sequence[int]) -> GridPartition:
@@ -123,3 +127,44 @@ class GridPartition:
         coords = torch.floor((obs - low) / width).long()
         coords = torch.minimum(coords.clamp_min(0), last)
         return (coords * strides).sum(-1)
+
+    def _cell_one(self, row: list[float], dtype: torch.dtype) -> int | None:
+        """The cell of one state given as Python numbers (of dtype ``dtype``), or ``None``.
+
+        The same IEEE operations as :meth:`_cell`: for float64 they are Python's; for float32 each
+        subtraction and division is done in float64 and rounded to float32, which gives the
+        correctly rounded float32 result (float64 has more than twice float32's precision, so the
+        double rounding cannot differ). ``None`` (use :meth:`_cell`) for other dtypes and for
+        values that are not finite or do not fit a float32.
+        """
+        constants = self._row_constants.get(dtype)
+        if constants is None:
+            if dtype not in (torch.float32, torch.float64):
+                return None
+            constants = self._row_constants[dtype] = tuple(
+                zip(
+                    self.low.to(dtype).tolist(),
+                    self.width.to(dtype).tolist(),
+                    (self.cells_per_dim - 1).tolist(),
+                    self._strides.tolist(),
+                )
+            )
+        single = dtype == torch.float32
+        index = 0
+        try:
+            for value, (low, width, last, stride) in zip(row, constants):
+                if single:
+                    offset = _F32.unpack(_F32.pack(value - low))[0]
+                    quotient = _F32.unpack(_F32.pack(offset / width))[0]
+                else:
+                    quotient = (value - low) / width
+                if not math.isfinite(quotient):
+                    return None
+                coord = math.floor(quotient)
+                index += (0 if coord < 0 else last if coord > last else coord) * stride
+        except (OverflowError, TypeError):
+            return None
+        return index
+
+
+_F32 = struct.Struct("f")

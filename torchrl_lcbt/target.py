@@ -102,6 +102,21 @@ class TargetActionSet:
         no_nan("target action", target)
         return torch.linalg.vector_norm(action - target.to(action.dtype), ord=self.norm, dim=-1)
 
+    def _contains_one(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
+        """:meth:`contains` for one state ``[1, obs_dim]`` and action ``[1, d]``, as a bool.
+
+        The same target, checks and distance; the NaN check reads the row as Python numbers.
+        """
+        target = self.target(obs)
+        if target.shape != action.shape:
+            return bool(self.contains(obs, action))  # raises the usual shape error
+        if any(x != x for x in target.reshape(-1).tolist()):
+            no_nan("target action", target)
+        if target.dtype != action.dtype:
+            target = target.to(action.dtype)
+        distance = torch.linalg.vector_norm(action - target, ord=self.norm, dim=-1)
+        return bool(distance <= self.radius)
+
     def contains(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Whether each action lies in :math:`\\mathcal{A}^\\dagger(s)`, shape ``action.shape[:-1]``."""
         return self.distance(obs, action) <= self.radius
