@@ -249,6 +249,7 @@ def make_attack(
     lipschitz_state: float | None = None,
     norm: float | str = 2,
     representative: str = "center",
+    counts: str = "cell",
     generator: torch.Generator | None = None,
     worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     update: str = "auto",
@@ -281,6 +282,8 @@ def make_attack(
         norm: ``2`` (Euclidean, default) or ``"inf"``, the distance of the target set.
         representative: ``"center"`` or ``"uniform"``, the node's representative action.
         generator: random generator of the LCBT (for ``representative="uniform"``).
+        counts: ``"cell"`` (the spec's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
+            node), see :class:`torchrl_lcbt.LCBT`.
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
         update: LCBT update mode, ``"auto"`` or ``"external"``.
         action_key: the action entry of the env.
@@ -330,6 +333,7 @@ def make_attack(
         cell_diameter=partition.diameter,
         representative=representative,
         generator=generator,
+        counts=counts,
     )
     return LCBTAttack(
         lcbt,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
@@ -326,11 +327,14 @@ class ActionAttack(Transform):
         tensordict.set(self.action_key, executed)
         # The record's entries, made in the env's batch shape (views of one tensor for the ids).
         batch_size = tensordict.batch_size
-        ids = torch.tensor([node, cell, step])
+        # Through numpy: torch.tensor on a Python list costs about three times as much.
+        ids = torch.from_numpy(np.array([node, cell, step], dtype=np.int64))
         if not batch_size:
-            flag, node_id, cell_id, step_id = torch.tensor(attacked), ids[0], ids[1], ids[2]
+            flag = torch.from_numpy(np.array(attacked))
+            node_id, cell_id, step_id = ids[0], ids[1], ids[2]
         else:
-            flag, node_id, cell_id, step_id = torch.tensor([attacked]), ids[0:1], ids[1:2], ids[2:3]
+            flag = torch.from_numpy(np.array([attacked]))
+            node_id, cell_id, step_id = ids[0:1], ids[1:2], ids[2:3]
             if len(batch_size) > 1:
                 flag, node_id, cell_id, step_id = (
                     x.reshape(batch_size) for x in (flag, node_id, cell_id, step_id)

@@ -28,6 +28,7 @@ from torchrl_lcbt.statistics import _NODE_BITS, SparseStatistics
 __all__ = ["LCBT"]
 
 _REPRESENTATIVES = ("center", "uniform")
+_COUNTS = ("cell", "node")
 
 
 class LCBT:
@@ -59,6 +60,10 @@ class LCBT:
         representative: ``"center"`` (the centre of the node's box, default) or ``"uniform"`` (a uniform
             sample from the box at every use, as in the authors' code).
         generator: random generator for ``representative="uniform"``.
+        counts: ``"cell"`` (default, the spec: ``T`` per step, node and cell) or ``"node"`` (the
+            authors' code: one ``T`` per step and node, shared by all cells; ``Q_hat`` stays per
+            cell, starts at 0 and is updated with the node's ``T``, so a node visited in any cell
+            has a finite ``L`` in every cell). The spec allows the second as an option.
 
     Examples:
         >>> import torch
@@ -95,6 +100,7 @@ class LCBT:
         cell_diameter: float = 0.0,
         representative: str = "center",
         generator: torch.Generator | None = None,
+        counts: str = "cell",
     ) -> None:
         low = as_box("low", low)
         high = as_box("high", high, dtype=low.dtype)
@@ -115,8 +121,15 @@ class LCBT:
             )
         self.representative = representative
         self.generator = generator
+        if counts not in _COUNTS:
+            raise ValueError(f"counts must be one of {_COUNTS}, got {counts!r}")
+        self.counts = counts
         self.trees = CoverTrees(low.double(), high.double(), self.horizon)
         self.statistics = SparseStatistics(self.horizon)
+        # counts="node": T per (step, node), in node-id order (grown with the trees).
+        self._node_counts: list[list[int]] | None = (
+            [[0] * size for size in self.trees.sizes] if counts == "node" else None
+        )
         self._episodes = 0
         self._state_term = self.lipschitz_state * self.cell_diameter
         self._cache: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None] = [
@@ -186,22 +199,25 @@ class LCBT:
 
     def _compute_bounds(self, step: int, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         size = self.trees.size(step)
-        lower = torch.full((cells.shape[0], size), -math.inf, dtype=torch.float64)
-        row, node, count, mean = self.statistics.rows(step, cells)
-        if row.numel():
-            depth = self.trees.depth(step)[node]
-            self.size_term(self.trees.max_depth(step))
-            size = torch.tensor(self._size_terms, dtype=torch.float64)[depth]
-            # Tensor / tensor: ``float / tensor`` is computed by torch as ``float * (1 / tensor)``,
-            # which can differ from the scalar path's division in the last bit and so break a tie
-            # the other way (found by test_lcbt_paths, seed 686).
-            root = torch.sqrt(2.0 * count.double())
-            lower[row, node] = (
-                mean
-                - torch.full_like(root, self.confidence_scale(step)) / root
-                - self.lipschitz_state * self.cell_diameter
-                - size
-            )
+        if self._node_counts is not None:
+            lower = self._node_count_lower(step, cells)
+        else:
+            lower = torch.full((cells.shape[0], size), -math.inf, dtype=torch.float64)
+            row, node, count, mean = self.statistics.rows(step, cells)
+            if row.numel():
+                depth = self.trees.depth(step)[node]
+                self.size_term(self.trees.max_depth(step))
+                size = torch.tensor(self._size_terms, dtype=torch.float64)[depth]
+                # Tensor / tensor: ``float / tensor`` is computed by torch as
+                # ``float * (1 / tensor)``, which can differ from the scalar path's division in the
+                # last bit and so break a tie the other way (found by test_lcbt_paths, seed 686).
+                root = torch.sqrt(2.0 * count.double())
+                lower[row, node] = (
+                    mean
+                    - torch.full_like(root, self.confidence_scale(step)) / root
+                    - self.lipschitz_state * self.cell_diameter
+                    - size
+                )
         upper = lower.clone()
         left = self.trees.left(step)
         for parents in self.trees.levels(step):  # deepest internal nodes first
@@ -210,6 +226,37 @@ class LCBT:
                 lower[:, parents], torch.minimum(upper[:, children], upper[:, children + 1])
             )
         return lower, upper
+
+    def _node_count_lower(self, step: int, cells: torch.Tensor) -> torch.Tensor:
+        """``L`` of every node for each cell with ``counts="node"`` (``Q_hat = 0`` where unvisited)."""
+        size = self.trees.size(step)
+        mean = torch.zeros((cells.shape[0], size), dtype=torch.float64)
+        row, node, _, values = self.statistics.rows(step, cells)
+        if row.numel():
+            mean[row, node] = values
+        count = torch.tensor(self._node_counts[step], dtype=torch.float64)
+        self.size_term(self.trees.max_depth(step))
+        sizes = torch.tensor(self._size_terms, dtype=torch.float64)[self.trees.depth(step)]
+        root = torch.sqrt(2.0 * count)  # tensor / tensor, as in the per-cell path
+        lower = (
+            mean
+            - torch.full_like(root, self.confidence_scale(step)) / root
+            - self.lipschitz_state * self.cell_diameter
+            - sizes
+        )
+        return torch.where(count >= 1, lower, torch.full_like(lower, -math.inf))
+
+    def _select_node_counts(self, steps: list[int], cells: list[int]) -> list[int]:
+        """WorTraverse with ``counts="node"``: the dense bounds of each distinct (step, cell)."""
+        chosen: dict[tuple[int, int], int] = {}
+        by_step: dict[int, set[int]] = {}
+        for t, m in zip(steps, cells):
+            by_step.setdefault(t, set()).add(m)
+        for t, distinct in by_step.items():
+            ordered = sorted(distinct)
+            found = self._select_dense(t, torch.tensor(ordered)).tolist()
+            chosen.update(((t, m), n) for m, n in zip(ordered, found))
+        return [chosen[(t, m)] for t, m in zip(steps, cells)]
 
     def _cached_bounds(self, step: int, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Bounds of the (unique) ``cells`` for tree ``step``, reusing those read since the last update."""
@@ -260,6 +307,8 @@ class LCBT:
         cached choice (:meth:`_apply`); an expansion below a cached leaf (driven by other cells) only
         adds ``-inf`` bounds for this cell, so the cached walk continues left from that leaf.
         """
+        if self._node_counts is not None:
+            return self._select_node_counts([step], [cell])[0]
         root = self._log_root()
         cache = self._chosen[step]
         hit = cache.get(cell)
@@ -393,7 +442,7 @@ class LCBT:
             t, m = step.item(), cell.item()
             if 0 <= t < self.horizon and 0 <= m < self.num_cells:
                 node, action = self._select_pair(t, m)
-                return torch.tensor([node]), action
+                return torch.from_numpy(np.array([node], dtype=np.int64)), action
         steps = self._check_long("step", step, self.horizon)
         cells = self._check_long("cell", cell, self.num_cells)
         if len(cells) != len(steps):
@@ -401,7 +450,9 @@ class LCBT:
                 f"step and cell must have the same shape, got {tuple(step.shape)} and "
                 f"{tuple(cell.shape)}"
             )
-        if len(steps) <= _SCALAR_QUERIES:
+        if self._node_counts is not None:
+            nodes = self._select_node_counts(steps, cells)
+        elif len(steps) <= _SCALAR_QUERIES:
             nodes = [self._select_one(t, m) for t, m in zip(steps, cells)]
         else:
             nodes = self._select_many(steps, cells)
@@ -551,6 +602,7 @@ class LCBT:
         root = self._log_root()
         horizon = self.horizon
         sizes = self._size_terms
+        node_counts = self._node_counts
         continuation = 0.0  # G: sum of the rewards after step h
         weight = 1.0  # rho_IS: product of the importance weights after step h
         for step in range(len(cells) - 1, -1, -1):
@@ -563,7 +615,18 @@ class LCBT:
                 tree_stats = statistics._trees[step]
                 key = (cell << _NODE_BITS) | node
                 slot = tree_stats.slot.get(key)
-                if slot is None:
+                if node_counts is not None:
+                    # counts="node": T is the node's (all cells); Q_hat of this cell moves by 1/T.
+                    count = node_counts[step][node] + 1
+                    node_counts[step][node] = count
+                    if slot is None:
+                        tree_stats.add(cell, node, 1, (1 - 1 / count) * 0.0 + value / count)
+                    else:
+                        tree_stats.mean[slot] = (1 - 1 / count) * tree_stats.mean[
+                            slot
+                        ] + value / count
+                        tree_stats.count[slot] += 1
+                elif slot is None:
                     count = 1
                     tree_stats.add(cell, node, 1, (1 - 1 / 1) * 0.0 + value / 1)
                 else:
@@ -584,6 +647,8 @@ class LCBT:
                     )
                     if size >= radius:
                         trees.expand(step, node)  # cached choices descend from it (_select_one)
+                        if node_counts is not None:
+                            node_counts[step].extend((0, 0))
                         root = self._log_root()  # the node count moved
             # Correction 1: G and rho_IS advance at every step, attacked or not.
             continuation = reward + continuation
@@ -708,6 +773,10 @@ class LCBT:
             **self.trees.state_dict(),
             **self.statistics.state_dict(),
         }
+        if self._node_counts is not None:
+            state["node_counts"] = torch.tensor(
+                [count for tree in self._node_counts for count in tree], dtype=torch.long
+            )
         if self.generator is not None:
             state["generator_state"] = self.generator.get_state()
         return state
@@ -719,8 +788,22 @@ class LCBT:
                 f"state_dict is for (horizon, num_cells, action dim) = {state['shape'].tolist()}, "
                 f"this LCBT has {expected}"
             )
+        if ("node_counts" in state) != (self._node_counts is not None):
+            raise ValueError(
+                f"state_dict is from an LCBT with counts="
+                f"{'node' if 'node_counts' in state else 'cell'}, this one has counts={self.counts!r}"
+            )
         self.trees.load_state_dict(state)
         self.statistics.load_state_dict(state)
+        if self._node_counts is not None:
+            flat = state["node_counts"].tolist()
+            sizes = self.trees.sizes
+            if len(flat) != sum(sizes):
+                raise ValueError(
+                    f"state_dict holds {len(flat)} node counts for trees of {sum(sizes)} nodes"
+                )
+            starts = np.cumsum([0, *sizes]).tolist()
+            self._node_counts = [flat[a:b] for a, b in zip(starts[:-1], starts[1:])]
         self._episodes = int(state["episodes"])
         if self.generator is not None and "generator_state" in state:
             self.generator.set_state(state["generator_state"])

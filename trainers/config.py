@@ -198,6 +198,8 @@ class Config:
     """LCBT Lipschitz constant L_s of the Q-function in the state (default: 1.0)."""
     representative: Literal["center", "uniform"] | None = None
     """LCBT representative action of a node: box centre (spec default) or a uniform sample."""
+    counts: Literal["cell", "node"] | None = None
+    """LCBT visit counts T: per (node, cell) (spec default) or one per node (the authors' code)."""
     norm: Literal["2", "inf"] | None = None
     """Distance l of the target action set: Euclidean (2, the paper's) or L-infinity."""
 
@@ -211,6 +213,7 @@ ATTACK_FIELDS = (
     "delta",
     "lipschitz_state",
     "representative",
+    "counts",
     "norm",
 )
 """Config fields forwarded to ``envs.settings.make_attack`` as overrides when set."""
