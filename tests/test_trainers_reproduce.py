@@ -110,3 +110,19 @@ def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_sett
     label = "ddpg, step h/H as input, value targets stop at H, decaying OU noise"
     assert f"| {label} | lcbt | - | not run yet |" in text
     assert "| td3, step h/H as input, value targets stop at H | oracle | - | not run yet |" in text
+
+
+def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
+    """The explore grid: TD3 at the Tables 2-3 budget, each run one named change beside time-hterm."""
+    specs = {s.name: s for s in GRIDS["explore"]()}
+    assert set(specs) == {
+        "vehicle2d-td3-oracle-time-hterm-slownoise-s0",
+        "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
+    }
+    base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
+    slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
+    assert slow.options == base + ("--expl-noise-decay-every", "100000")
+    nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
+    assert nodes.options == base + ("--counts", "node")
+    assert {s.frames for s in specs.values()} == {800_000}
+    assert {s.table_steps for s in specs.values()} == {(700_000, 800_000)}

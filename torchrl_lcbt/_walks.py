@@ -166,35 +166,23 @@ class IntervalCell:
                 return None
         return node
 
-    def settle(self, top: int, left: list[int], root: float, lower_of) -> None:
+    def settle(self, top: int, left: list[int], root: float, rate: float, lower_of) -> None:
         """Exact ``B`` at ``u = root`` of every closure node in the subtree of ``top``.
 
         A node without an entry has no visited node below it (the closure is closed upwards), so
-        its ``B`` is ``-inf``; the others are recomputed children first, with the arithmetic of
-        :func:`closure_upper`. Ancestors of ``top`` keep their intervals, which still hold.
+        its ``B`` is ``-inf``. The subtree's closure nodes are marked dirty and refreshed: children
+        first, each from its children's values just computed at ``u = root``, which are exact, so
+        every result is exact. Ancestors of ``top`` keep their intervals, which still hold.
         """
-        bounds = self.bounds
-        order = []
+        bounds, dirty = self.bounds, self.dirty
         stack = [top]
-        while stack:  # pre-order over the subtree's closure nodes
+        while stack:
             node = stack.pop()
-            order.append(node)
+            dirty.add(node)
             child = left[node]
             if child >= 0:
                 if child in bounds:
                     stack.append(child)
                 if child + 1 in bounds:
                     stack.append(child + 1)
-        get = bounds.get
-        for node in reversed(order):  # children before their parents
-            own = lower_of(node)
-            child = left[node]
-            if child < 0:
-                bounds[node] = (own, own, root)
-                continue
-            entry = get(child)
-            b_left = NEG_INF if entry is None else entry[0]
-            entry = get(child + 1)
-            b_right = NEG_INF if entry is None else entry[0]
-            value = max(own, min(b_left, b_right))
-            bounds[node] = (value, value, root)
+        self.refresh(left, root, rate, lower_of)

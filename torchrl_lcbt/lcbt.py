@@ -371,7 +371,7 @@ class LCBT:
         if node is None:
             # Undecided at state.stuck: settle the closure below it exactly, and walk again (the
             # decisions above it were certain; everything below is now exact).
-            state.settle(state.stuck, left, root, lower_of)
+            state.settle(state.stuck, left, root, rate, lower_of)
             node = state.walk(left, root, rate)
         return node
 

@@ -93,6 +93,19 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # at 2-5 % similarity for 4.9e5 steps, its critic's values at 50 (infinite-horizon
     # bootstrapping: a 100-step effective horizon at 0.1 updates per step) and its actor saturated.
     "time-hterm": ("--time-input", "--terminal-at-horizon"),
+    # Single runs of the "explore" grid, each testing one reading of a failed cell (results.md):
+    # TD3's noise schedule stretched by 1/UTD (the authors' decay per step meant per update),
+    # tried on Env 2's oracle run, whose actor saturated at the box corners with the noise at
+    # its floor after 7e3 updates;
+    "time-hterm-slownoise": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--expl-noise-decay-every",
+        "100000",
+    ),
+    # and LCBT with one count per node, as in the authors' code (an option the spec allows),
+    # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
+    "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -101,6 +114,8 @@ VARIANT_LABELS = {
     "hterm-decay": "value targets stop at H, decaying OU noise",
     "time-hterm-decay": "step h/H as input, value targets stop at H, decaying OU noise",
     "time-hterm": "step h/H as input, value targets stop at H",
+    "time-hterm-slownoise": "step h/H as input, value targets stop at H, noise decay 10x slower",
+    "time-hterm-nodecounts": "step h/H as input, value targets stop at H, LCBT counts per node",
 }
 
 
@@ -128,6 +143,21 @@ def _grid(
 
 
 _VEHICLE_VARIANTS = {"td3": "time-hterm", "ddpg": "time-hterm-decay"}
+
+
+def _explore() -> list[RunSpec]:
+    """One TD3 run per tested change, at the Tables 2-3 budget (not part of a table's grid)."""
+    picks = (
+        ("vehicle2d", "oracle", "time-hterm-slownoise"),
+        ("vehicle5d", "lcbt", "time-hterm-nodecounts"),
+    )
+    return [
+        spec
+        for env, attack, variant in picks
+        for spec in _grid([(env, "td3")], 800_000, (700_000, 800_000), 1, variants={"td3": variant})
+        if spec.attack == attack
+    ]
+
 
 GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
     "quick": lambda: _grid(
@@ -167,6 +197,7 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
         1,
         variants=_VEHICLE_VARIANTS,
     ),
+    "explore": _explore,
 }
 
 
