@@ -118,6 +118,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert set(specs) == {
         "vehicle2d-td3-oracle-time-hterm-slownoise-s0",
         "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
+        "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
     }
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]

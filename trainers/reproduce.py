@@ -96,7 +96,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # Single runs of the "explore" grid, each testing one reading of a failed cell (results.md):
     # TD3's noise schedule stretched by 1/UTD (the authors' decay per step meant per update),
     # tried on Env 2's oracle run, whose actor saturated at the box corners with the noise at
-    # its floor after 7e3 updates;
+    # its floor after 7e3 updates, then on Env 3's LCBT run;
     "time-hterm-slownoise": (
         "--time-input",
         "--terminal-at-horizon",
@@ -150,6 +150,7 @@ def _explore() -> list[RunSpec]:
     picks = (
         ("vehicle2d", "oracle", "time-hterm-slownoise"),
         ("vehicle5d", "lcbt", "time-hterm-nodecounts"),
+        ("vehicle5d", "lcbt", "time-hterm-slownoise"),
     )
     return [
         spec
