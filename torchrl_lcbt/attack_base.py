@@ -118,8 +118,8 @@ class ActionAttack(Transform):
         """Raises before anything changes when a step index is out of range."""
 
     def _check_step_one(self, step: int) -> None:
-        """:meth:`_check_step` for one environment at step ``step``."""
-        self._check_step(torch.tensor([step]), self._all_stepping)
+        """:meth:`_check_step` for one environment at step ``step`` (``_step_count`` holds it)."""
+        self._check_step(self._step_count, self._all_stepping)
 
     def _replace_one(
         self,

@@ -208,16 +208,7 @@ class LCBT:
                 depth = self.trees.depth(step)[node]
                 self.size_term(self.trees.max_depth(step))
                 size = torch.tensor(self._size_terms, dtype=torch.float64)[depth]
-                # Tensor / tensor: ``float / tensor`` is computed by torch as
-                # ``float * (1 / tensor)``, which can differ from the scalar path's division in the
-                # last bit and so break a tie the other way (found by test_lcbt_paths, seed 686).
-                root = torch.sqrt(2.0 * count.double())
-                lower[row, node] = (
-                    mean
-                    - torch.full_like(root, self.confidence_scale(step)) / root
-                    - self.lipschitz_state * self.cell_diameter
-                    - size
-                )
+                lower[row, node] = self._lower_values(step, mean, count.double(), size)
         upper = lower.clone()
         left = self.trees.left(step)
         for parents in self.trees.levels(step):  # deepest internal nodes first
@@ -237,14 +228,23 @@ class LCBT:
         count = torch.tensor(self._node_counts[step], dtype=torch.float64)
         self.size_term(self.trees.max_depth(step))
         sizes = torch.tensor(self._size_terms, dtype=torch.float64)[self.trees.depth(step)]
-        root = torch.sqrt(2.0 * count)  # tensor / tensor, as in the per-cell path
-        lower = (
+        lower = self._lower_values(step, mean, count, sizes)
+        return torch.where(count >= 1, lower, torch.full_like(lower, -math.inf))
+
+    def _lower_values(
+        self, step: int, mean: torch.Tensor, count: torch.Tensor, size: torch.Tensor
+    ) -> torch.Tensor:
+        """``Q_hat - (H - t) u / sqrt(2T) - L_s d_s - nu1 rho^D`` on tensors (float64, broadcast)."""
+        # Tensor / tensor: ``float / tensor`` is computed by torch as ``float * (1 / tensor)``,
+        # which can differ from the scalar path's division in the last bit and so break a tie the
+        # other way (found by test_lcbt_paths, seed 686).
+        root = torch.sqrt(2.0 * count)
+        return (
             mean
             - torch.full_like(root, self.confidence_scale(step)) / root
             - self.lipschitz_state * self.cell_diameter
-            - sizes
+            - size
         )
-        return torch.where(count >= 1, lower, torch.full_like(lower, -math.inf))
 
     def _select_node_counts(self, steps: list[int], cells: list[int]) -> list[int]:
         """WorTraverse with ``counts="node"``: the dense bounds of each distinct (step, cell)."""
@@ -465,11 +465,7 @@ class LCBT:
             self._check_long("step", torch.tensor([step]), self.horizon)
             self._check_long("cell", torch.tensor([cell]), self.num_cells)
         node = self._select_one(step, cell)
-        if self.representative == "center" and self._np_dtype is not None:
-            # _output's centre path for one row (same float64 centre, same cast to the dtype).
-            row = np.array([self.trees.py_centers(step)[node]], dtype=self._np_dtype)
-            return node, torch.from_numpy(row)
-        return node, self._output([step], [node])[1]
+        return node, self._actions([step], [node])
 
     def _select_many(self, steps: list[int], cells: list[int]) -> list[int]:
         """Many queries: each distinct (step, cell) once, by the scalar walk or the dense path.
@@ -520,8 +516,14 @@ class LCBT:
 
     def _output(self, steps: list[int], nodes: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
         """``(node [B], action [B, d])`` tensors for the selected nodes, in query order."""
+        node = torch.from_numpy(np.array(nodes, dtype=np.int64).reshape(len(nodes)))
+        return node, self._actions(steps, nodes, node)
+
+    def _actions(
+        self, steps: list[int], nodes: list[int], node: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """The representative actions ``[B, d]`` of the selected nodes (``node``: them as a tensor)."""
         count = len(nodes)
-        node = torch.from_numpy(np.array(nodes, dtype=np.int64).reshape(count))
         if self.representative == "center" and self._np_dtype is not None:
             if count <= _SCALAR_QUERIES:
                 centers = self.trees.py_centers
@@ -529,11 +531,13 @@ class LCBT:
                 action = np.array(rows, dtype=self._np_dtype).reshape(count, self.dim)
             else:
                 action = np.empty((count, self.dim), dtype=self._np_dtype)
-                step_array, node_array = np.array(steps), node.numpy()
+                step_array, node_array = np.array(steps), np.array(nodes, dtype=np.int64)
                 for tree_step in sorted(set(steps)):
                     rows = step_array == tree_step
                     action[rows] = self.trees.np_centers(tree_step)[node_array[rows]]
-            return node, torch.from_numpy(action)
+            return torch.from_numpy(action)
+        if node is None:
+            node = torch.tensor(nodes, dtype=torch.long)
         low = torch.empty(count, self.dim, dtype=torch.float64)
         high = torch.empty_like(low)
         step = torch.tensor(steps, dtype=torch.long)
@@ -541,10 +545,10 @@ class LCBT:
             mask = step == tree_step
             low[mask], high[mask] = self.trees.boxes(tree_step, node[mask])
         if self.representative == "center":
-            return node, ((low + high) / 2).to(self.low.dtype)
+            return ((low + high) / 2).to(self.low.dtype)
         # One draw for the whole batch, in query order.
         noise = torch.rand(low.shape, dtype=low.dtype, generator=self.generator)
-        return node, (low + (high - low) * noise).to(self.low.dtype)
+        return (low + (high - low) * noise).to(self.low.dtype)
 
     # ------------------------------------------------------------------ update
     def update_episode(

@@ -140,11 +140,10 @@ class LCBTAttack(ActionAttack):
 
     def _check_step_one(self, step: int) -> None:
         if step >= self.lcbt.horizon:
-            self._check_step(torch.tensor([step]), self._all_stepping)  # raises the usual error
+            self._check_step(self._step_count, self._all_stepping)  # raises the usual error
 
     def _replace_one(self, obs, action, step, attacked, obs_row):
         partition = self.partition
-        cell = None
         if type(partition) is GridPartition and obs.shape[-1] == partition.dim:
             cell = partition._cell_one(obs_row, obs.dtype)
             if cell is None:
