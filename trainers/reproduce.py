@@ -149,6 +149,7 @@ def _explore() -> list[RunSpec]:
     """One TD3 run per tested change, at the Tables 2-3 budget (not part of a table's grid)."""
     picks = (
         ("vehicle2d", "oracle", "time-hterm-slownoise"),
+        ("vehicle2d", "lcbt", "time-hterm-slownoise"),
         ("vehicle5d", "lcbt", "time-hterm-nodecounts"),
         ("vehicle5d", "lcbt", "time-hterm-slownoise"),
     )
