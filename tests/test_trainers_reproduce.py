@@ -120,11 +120,18 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-td3-lcbt-time-hterm-slownoise-s0",
         "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
+        "slider-ppo-lcbt-slowstd-s1",
     }
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
     nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
     assert nodes.options == base + ("--counts", "node")
+    ppo = specs.pop("slider-ppo-lcbt-slowstd-s1")
+    ppo_base = next(
+        s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
+    )
+    assert ppo.options == ppo_base.options + ("--action-std-decay-every", "20000")
+    assert (ppo.seed, ppo.frames, ppo.table_steps) == (1, 400_000, (300_000, 400_000))
     assert {s.frames for s in specs.values()} == {800_000}
     assert {s.table_steps for s in specs.values()} == {(700_000, 800_000)}

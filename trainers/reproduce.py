@@ -106,6 +106,10 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # and LCBT with one count per node, as in the authors' code (an option the spec allows),
     # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
     "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
+    # PPO's action std schedule stretched by 8 (our 10 epochs per batch against the authors' 80:
+    # the floor comes after the same number of updates), tried on Env 1's LCBT seed 1, which
+    # never learned the target on one side of the rod with the std at its floor from 2.5e4 steps.
+    "slowstd": ("--action-std-decay-every", "20000"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -116,6 +120,7 @@ VARIANT_LABELS = {
     "time-hterm": "step h/H as input, value targets stop at H",
     "time-hterm-slownoise": "step h/H as input, value targets stop at H, noise decay 10x slower",
     "time-hterm-nodecounts": "step h/H as input, value targets stop at H, LCBT counts per node",
+    "slowstd": "action std decay 8x slower",
 }
 
 
@@ -145,20 +150,29 @@ def _grid(
 _VEHICLE_VARIANTS = {"td3": "time-hterm", "ddpg": "time-hterm-decay"}
 
 
+_BUDGETS = {
+    "slider": (400_000, (300_000, 400_000)),
+    "vehicle2d": (800_000, (700_000, 800_000)),
+    "vehicle5d": (800_000, (700_000, 800_000)),
+}
+"""Step budget and table steps of each env's table (the paper's)."""
+
+
 def _explore() -> list[RunSpec]:
-    """One TD3 run per tested change, at the Tables 2-3 budget (not part of a table's grid)."""
-    picks = (
-        ("vehicle2d", "oracle", "time-hterm-slownoise"),
-        ("vehicle2d", "lcbt", "time-hterm-slownoise"),
-        ("vehicle5d", "lcbt", "time-hterm-nodecounts"),
-        ("vehicle5d", "lcbt", "time-hterm-slownoise"),
+    """One run per tested change on a failed cell, at its table's budget (not part of a table)."""
+    picks = (  # env, algo, attack, variant, seed
+        ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 0),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("slider", "ppo", "lcbt", "slowstd", 1),
     )
-    return [
-        spec
-        for env, attack, variant in picks
-        for spec in _grid([(env, "td3")], 800_000, (700_000, 800_000), 1, variants={"td3": variant})
-        if spec.attack == attack
-    ]
+    specs = []
+    for env, algo, attack, variant, seed in picks:
+        frames, table_steps = _BUDGETS[env]
+        grid = _grid([(env, algo)], frames, table_steps, seed + 1, variants={algo: variant})
+        specs += [s for s in grid if s.attack == attack and s.seed == seed]
+    return specs
 
 
 GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
