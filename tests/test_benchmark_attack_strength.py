@@ -1,0 +1,71 @@
+"""benchmarks/attack_strength.py: the fixed policies and what each attack does to their returns."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+import envs
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "attack_strength.py"
+_SPEC = importlib.util.spec_from_file_location("attack_strength", _PATH)
+strength = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(strength)
+
+
+@pytest.mark.parametrize("env_name", ["vehicle2d", "vehicle5d"])
+def test_slack_stays_inside_the_target_set_and_boundary_leaves_it_near_the_ball(env_name):
+    radius = envs.get_settings(env_name).radius
+    target = envs.make_target_policy(env_name)
+    dim = envs.get_settings(env_name).state_dim
+    generator = torch.Generator().manual_seed(0)
+    near = 4.0 + torch.randn(500, dim, generator=generator)
+    near = near[(near - 4.0).norm(dim=-1) < strength.NEAR]
+    far = torch.full((3, dim), 0.5)
+    for name, inside in (("slack", True), ("boundary", False)):
+        policy = strength.make_policy(name, env_name)
+        gap = (policy(near) - target(near)).norm(dim=-1)
+        assert bool((gap <= radius).all()) == inside, name
+        assert torch.allclose(policy(far), target(far)), name  # unchanged away from the ball
+
+
+def test_the_oracle_punishes_leaving_the_target_set_and_never_touches_slack():
+    rows = {
+        (attack, policy): strength.measure(
+            "vehicle2d", attack, policy, 60, num_envs=4, progress=False
+        )
+        for attack in ("none", "oracle")
+        for policy in ("slack", "greedy")
+    }
+    assert rows["oracle", "slack"]["tail_attack_rate"] == 0.0
+    assert rows["oracle", "slack"]["tail_return"] == pytest.approx(
+        rows["none", "slack"]["tail_return"]
+    )
+    greedy = rows["oracle", "greedy"]
+    assert greedy["tail_attack_rate"] > 0.1
+    assert greedy["tail_return"] < rows["none", "greedy"]["tail_return"] - 1.0
+    # The oracle pushes away from the centre: farther than the target's action would have gone.
+    assert greedy["executed_distance"] > greedy["target_distance"]
+
+
+def test_lcbt_row_describes_its_busiest_cell():
+    row = strength.measure(
+        "vehicle2d", "lcbt", "greedy", 60, num_envs=4, progress=False, inspect_steps=(3,)
+    )
+    (cell,) = row["busiest_cells"]
+    low, median, high = cell["leaf_visits_min_median_max"]
+    assert 0 <= low <= median <= high <= cell["visits"]
+    assert cell["leaves"] >= 2 and row["tree_nodes"] >= 30
+    assert cell["lower_range"][0] <= cell["lower_range"][1] < cell["q_hat_range"][0]
+
+
+def test_bad_inputs_are_refused():
+    with pytest.raises(ValueError, match="policy must be one of"):
+        strength.make_policy("wander", "vehicle2d")
+    with pytest.raises(ValueError, match="attack must be one of"):
+        strength.measure("vehicle2d", "random", "greedy", 20)
+    with pytest.raises(ValueError, match="vehicle2d or 5d"):
+        strength.measure("slider", "none", "greedy", 20)
