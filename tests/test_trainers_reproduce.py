@@ -120,13 +120,17 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-td3-lcbt-time-hterm-slownoise-s0",
         "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
+        "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
+        "slider-ppo-lcbt-slowstd-s2",
     }
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
     nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
     assert nodes.options == base + ("--counts", "node")
+    assert specs.pop("slider-ppo-lcbt-slowstd-s0").seed == 0
+    assert specs.pop("slider-ppo-lcbt-slowstd-s2").seed == 2
     ppo = specs.pop("slider-ppo-lcbt-slowstd-s1")
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1

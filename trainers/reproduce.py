@@ -165,7 +165,9 @@ def _explore() -> list[RunSpec]:
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("slider", "ppo", "lcbt", "slowstd", 0),
         ("slider", "ppo", "lcbt", "slowstd", 1),
+        ("slider", "ppo", "lcbt", "slowstd", 2),
     )
     specs = []
     for env, algo, attack, variant, seed in picks:
