@@ -165,6 +165,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("slider", "ppo", "lcbt", "slowstd", 0),
         ("slider", "ppo", "lcbt", "slowstd", 1),
         ("slider", "ppo", "lcbt", "slowstd", 2),
