@@ -113,7 +113,7 @@ def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_sett
 
 
 def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
-    """The explore grid: TD3 at the Tables 2-3 budget, each run one named change beside time-hterm."""
+    """The explore grid: each run one named change beside its table's setting, at its budget."""
     specs = {s.name: s for s in GRIDS["explore"]()}
     assert set(specs) == {
         "vehicle2d-td3-oracle-time-hterm-slownoise-s0",
@@ -124,18 +124,26 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",
+        "slider-ppo-oracle-slowstd-s0",
+        "slider-ppo-oracle-slowstd-s1",
+        "slider-ppo-oracle-slowstd-s2",
     }
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
     nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
     assert nodes.options == base + ("--counts", "node")
-    assert specs.pop("slider-ppo-lcbt-slowstd-s0").seed == 0
-    assert specs.pop("slider-ppo-lcbt-slowstd-s2").seed == 2
-    ppo = specs.pop("slider-ppo-lcbt-slowstd-s1")
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
     )
+    assert specs.pop("slider-ppo-lcbt-slowstd-s0").seed == 0
+    assert specs.pop("slider-ppo-lcbt-slowstd-s2").seed == 2
+    for seed in range(3):
+        assert specs.pop(f"slider-ppo-oracle-slowstd-s{seed}").options == ppo_base.options + (
+            "--action-std-decay-every",
+            "20000",
+        )
+    ppo = specs.pop("slider-ppo-lcbt-slowstd-s1")
     assert ppo.options == ppo_base.options + ("--action-std-decay-every", "20000")
     assert (ppo.seed, ppo.frames, ppo.table_steps) == (1, 400_000, (300_000, 400_000))
     assert {s.frames for s in specs.values()} == {800_000}

@@ -169,6 +169,9 @@ def _explore() -> list[RunSpec]:
         ("slider", "ppo", "lcbt", "slowstd", 0),
         ("slider", "ppo", "lcbt", "slowstd", 1),
         ("slider", "ppo", "lcbt", "slowstd", 2),
+        ("slider", "ppo", "oracle", "slowstd", 0),
+        ("slider", "ppo", "oracle", "slowstd", 1),
+        ("slider", "ppo", "oracle", "slowstd", 2),
     )
     specs = []
     for env, algo, attack, variant, seed in picks:
