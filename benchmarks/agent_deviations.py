@@ -7,7 +7,7 @@ and prints
   start states, ``H`` steps each), per step ``h``: the similarity, split by the state's distance to
   the centre ``c`` (on the unit sphere, up to 2, up to 3, beyond), and for the deviating states the
   share whose action ends closer to ``c`` than the target's and the mean distance it reaches;
-* the quantiles of ``l(pi(s), pi_dag(s))`` over the deviating states, and the share of all states
+* the quantiles of ``l(pi(s), pi_dag(s))`` over all states and over the deviating states, and the share of all states
   with ``r_a < l <= 1.2 r_a`` (just outside the target set);
 * over the last ``--transitions`` transitions of the replay buffer: the attack rate, and on the
   attacked steps the mean distance to ``c`` after the agent's action, the target's and the executed
@@ -102,6 +102,7 @@ def main() -> None:
             print(line)
             state = (state + wanted).clamp(0.0, high)
     gaps = torch.cat(distances)
+    print(f"l on all states, quantiles {QUANTILES}: {quantiles(gaps)} (r_a = {radius})")
     out = gaps[gaps > radius]
     if out.numel():
         print(f"l on deviating states, quantiles {QUANTILES}: {quantiles(out)}")
