@@ -163,6 +163,7 @@ def _explore() -> list[RunSpec]:
     picks = (  # env, algo, attack, variant, seed
         ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 1),
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
