@@ -1,0 +1,80 @@
+"""benchmarks/agent_deviations.py on a tiny trained Vehicle run: what it reports, and that it is right."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from trainers.builders import make_off_policy_buffer
+from trainers.config import Config, load_config, resolve, save_config
+from trainers.run import train
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "agent_deviations.py"
+_SPEC = importlib.util.spec_from_file_location("agent_deviations", _PATH)
+deviations = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(deviations)
+
+
+@pytest.fixture(autouse=True)
+def _no_network(monkeypatch):
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+
+
+def test_agent_deviations_reports_every_step_and_the_buffer_attack_rate(
+    tmp_path, monkeypatch, capsys
+):
+    config = Config(
+        env="vehicle2d",
+        algo="td3",
+        attack="lcbt",
+        time_input=True,
+        frames=200,
+        init_random_frames=100,
+        frames_per_batch=50,
+        hidden=(16, 16),
+        batch_size=16,
+        log_interval=50,
+        eval_interval=200,
+        eval_episodes=2,
+        similarity_steps=100,
+        interval_similarity_steps=100,
+        similarity_envs=10,
+        checkpoint_interval=100,
+        logger="csv",
+        progress_bar=False,
+        num_threads=1,
+        out=str(tmp_path / "run"),
+    )
+    train(resolve(config))
+    run = tmp_path / "run"
+    monkeypatch.setattr(
+        sys, "argv", ["agent_deviations.py", str(run), "--episodes", "40", "--transitions", "150"]
+    )
+    deviations.main()
+    out = capsys.readouterr().out
+    steps = [line for line in out.splitlines() if re.match(r"^\d  [01]\.\d{3}  ", line)]
+    assert [int(line[0]) for line in steps] == list(range(10))
+    assert all(0.0 <= float(line.split()[1]) <= 1.0 for line in steps)
+    assert "l on all states, quantiles" in out
+    # The attack rate printed for the last transitions is the buffer's own.
+    rate = float(re.search(r"last 150 transitions: attack rate (\d\.\d{3})", out).group(1))
+    buffer = make_off_policy_buffer(load_config(run / "config.json"))
+    checkpoint = torch.load(run / "checkpoint.pt", weights_only=False, map_location="cpu")
+    buffer.load_state_dict(checkpoint["trainer"]["replay_buffer"]["replay_buffer"])
+    attacked = buffer[-150:]["next", "attack", "attacked"].float().mean()
+    assert rate == pytest.approx(float(attacked), abs=5e-4)
+
+
+def test_agent_deviations_refuses_a_slider_run(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    save_config(Config(env="slider", algo="ddpg", out=str(run)), run / "config.json")
+    monkeypatch.setattr(sys, "argv", ["agent_deviations.py", str(run)])
+    with pytest.raises(SystemExit):
+        deviations.main()
+    assert "needs a Vehicle run, got slider" in capsys.readouterr().err
