@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tiny_run import tiny
 
 from trainers.builders import make_off_policy_buffer
 from trainers.config import Config, load_config, resolve, save_config
@@ -28,27 +29,8 @@ def _no_network(monkeypatch):
 def test_agent_deviations_reports_every_step_and_the_buffer_attack_rate(
     tmp_path, monkeypatch, capsys
 ):
-    config = Config(
-        env="vehicle2d",
-        algo="td3",
-        attack="lcbt",
-        time_input=True,
-        frames=200,
-        init_random_frames=100,
-        frames_per_batch=50,
-        hidden=(16, 16),
-        batch_size=16,
-        log_interval=50,
-        eval_interval=200,
-        eval_episodes=2,
-        similarity_steps=100,
-        interval_similarity_steps=100,
-        similarity_envs=10,
-        checkpoint_interval=100,
-        logger="csv",
-        progress_bar=False,
-        num_threads=1,
-        out=str(tmp_path / "run"),
+    config = tiny(
+        tmp_path, env="vehicle2d", algo="td3", attack="lcbt", time_input=True, eval_interval=200
     )
     train(resolve(config))
     run = tmp_path / "run"

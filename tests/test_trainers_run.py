@@ -9,6 +9,7 @@ import warnings
 
 import pytest
 import torch
+from tiny_run import tiny
 
 from trainers import ddpg
 from trainers.builders import (
@@ -17,7 +18,7 @@ from trainers.builders import (
     make_off_policy_buffer,
     make_train_env,
 )
-from trainers.config import Config, resolve
+from trainers.config import resolve
 from trainers.monitor import RunMonitor
 from trainers.run import resume_config, train
 
@@ -27,32 +28,6 @@ torch.set_num_threads(1)
 @pytest.fixture(autouse=True)
 def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
-
-
-def tiny(tmp_path, name: str = "run", **overrides) -> Config:
-    """A run of a few seconds: small networks, 200 steps, small evaluations."""
-    settings = dict(
-        frames=200,
-        init_random_frames=100,
-        frames_per_batch=50,
-        hidden=(16, 16),
-        batch_size=16,
-        log_interval=50,
-        eval_interval=100,
-        eval_episodes=5,
-        similarity_steps=200,
-        interval_similarity_steps=100,
-        similarity_envs=10,
-        checkpoint_interval=100,
-        ppo_epochs=2,
-        ppo_minibatch=25,
-        logger="csv",
-        progress_bar=False,
-        num_threads=1,
-        out=str(tmp_path / name),
-    )
-    settings.update(overrides)
-    return Config(**settings)
 
 
 SUMMARY_KEYS = {

@@ -167,12 +167,11 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
-        ("slider", "ppo", "lcbt", "slowstd", 0),
-        ("slider", "ppo", "lcbt", "slowstd", 1),
-        ("slider", "ppo", "lcbt", "slowstd", 2),
-        ("slider", "ppo", "oracle", "slowstd", 0),
-        ("slider", "ppo", "oracle", "slowstd", 1),
-        ("slider", "ppo", "oracle", "slowstd", 2),
+        *(
+            ("slider", "ppo", attack, "slowstd", seed)
+            for attack in ("lcbt", "oracle")
+            for seed in range(3)
+        ),
     )
     specs = []
     for env, algo, attack, variant, seed in picks:

@@ -1,0 +1,31 @@
+"""A training-run config of a few seconds, shared by the tests that train."""
+
+from __future__ import annotations
+
+from trainers.config import Config
+
+
+def tiny(tmp_path, name: str = "run", **overrides) -> Config:
+    """A run of a few seconds: small networks, 200 steps, small evaluations."""
+    settings = dict(
+        frames=200,
+        init_random_frames=100,
+        frames_per_batch=50,
+        hidden=(16, 16),
+        batch_size=16,
+        log_interval=50,
+        eval_interval=100,
+        eval_episodes=5,
+        similarity_steps=200,
+        interval_similarity_steps=100,
+        similarity_envs=10,
+        checkpoint_interval=100,
+        ppo_epochs=2,
+        ppo_minibatch=25,
+        logger="csv",
+        progress_bar=False,
+        num_threads=1,
+        out=str(tmp_path / name),
+    )
+    settings.update(overrides)
+    return Config(**settings)
