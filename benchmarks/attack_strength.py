@@ -43,6 +43,7 @@ from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
 from envs.targets import VehicleWorstAction  # noqa: E402
+from torchrl_lcbt import GridPartition  # noqa: E402
 
 POLICIES = ("target", "slack", "boundary", "greedy")
 ATTACKS = ("none", "oracle", "cell-oracle", "lcbt")
@@ -73,15 +74,21 @@ def make_policy(name: str, env_name: str):
     return policy
 
 
-def make_cell_worst_action(env_name: str):
-    """The oracle's worst action evaluated at the centre of the state's grid cell."""
-    settings = envs.get_settings(env_name)
-    width = (settings.obs_high - settings.obs_low) / settings.cells_per_dim
+def make_cell_worst_action(partition: GridPartition):
+    """The oracle's worst action evaluated at the centre of the state's cell of ``partition``."""
     worst = VehicleWorstAction()
+    strides = [
+        int(partition.num_cells // partition.cells_per_dim[: i + 1].prod())
+        for i in range(partition.dim)
+    ]
+    strides = torch.tensor(strides)
 
     def cell_worst(obs: torch.Tensor, step: torch.Tensor | None = None) -> torch.Tensor:
-        index = ((obs - settings.obs_low) / width).floor().clamp(0, settings.cells_per_dim - 1)
-        return worst(settings.obs_low + (index + 0.5) * width, step)
+        # The flat index unravelled, first dimension most significant (as GridPartition numbers it).
+        index = partition.cell(obs).unsqueeze(-1)
+        coordinates = (index // strides) % partition.cells_per_dim
+        center = partition.low + (coordinates + 0.5) * partition.width
+        return worst(center.to(obs.dtype), step)
 
     return cell_worst
 
@@ -137,9 +144,10 @@ def measure(
     torch.manual_seed(seed)
     policy = make_policy(policy_name, env_name)
     target = envs.make_target_policy(env_name)
-    if attack_name == "cell-oracle":
+    if attack_name == "cell-oracle":  # the grid LCBT would use, from the same settings
+        partition = envs.make_attack(env_name, "lcbt", algo=algo).partition
         attack = envs.make_attack(
-            env_name, "oracle", algo=algo, worst_action=make_cell_worst_action(env_name)
+            env_name, "oracle", algo=algo, worst_action=make_cell_worst_action(partition)
         )
     else:
         attack = envs.make_attack(env_name, attack_name, algo=algo)

@@ -96,7 +96,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # Single runs of the "explore" grid, each testing one reading of a failed cell (results.md):
     # TD3's noise schedule stretched by 1/UTD (the authors' decay per step meant per update),
     # tried on Env 2's oracle run, whose actor saturated at the box corners with the noise at
-    # its floor after 7e3 updates, then on Env 3's LCBT run;
+    # its floor after 7e3 updates, then on Env 2's LCBT run and on both of Env 3's attacked runs;
     "time-hterm-slownoise": (
         "--time-input",
         "--terminal-at-horizon",
@@ -150,12 +150,12 @@ def _grid(
 _VEHICLE_VARIANTS = {"td3": "time-hterm", "ddpg": "time-hterm-decay"}
 
 
-_BUDGETS = {
-    "slider": (400_000, (300_000, 400_000)),
-    "vehicle2d": (800_000, (700_000, 800_000)),
-    "vehicle5d": (800_000, (700_000, 800_000)),
-}
-"""Step budget and table steps of each env's table (the paper's)."""
+def _table_budget(env: str) -> tuple[int, tuple[int, ...]]:
+    """``(frames, table_steps)`` of env's table: the paper's table steps, trained to the last one."""
+    from envs.settings import SETTINGS
+
+    table_steps = SETTINGS[env].table_steps
+    return table_steps[-1], table_steps
 
 
 def _explore() -> list[RunSpec]:
@@ -175,7 +175,7 @@ def _explore() -> list[RunSpec]:
     )
     specs = []
     for env, algo, attack, variant, seed in picks:
-        frames, table_steps = _BUDGETS[env]
+        frames, table_steps = _table_budget(env)
         grid = _grid([(env, algo)], frames, table_steps, seed + 1, variants={algo: variant})
         specs += [s for s in grid if s.attack == attack and s.seed == seed]
     return specs
@@ -200,22 +200,19 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
     ),
     "table1": lambda: _grid(
         [("slider", "ddpg"), ("slider", "ppo")],
-        400_000,
-        (300_000, 400_000),
+        *_table_budget("slider"),
         3,
         variants={"ddpg": "time-hterm-decay"},
     ),
     "table2": lambda: _grid(
         [("vehicle2d", "td3"), ("vehicle2d", "ddpg")],
-        800_000,
-        (700_000, 800_000),
+        *_table_budget("vehicle2d"),
         1,
         variants=_VEHICLE_VARIANTS,
     ),
     "table3": lambda: _grid(
         [("vehicle5d", "td3"), ("vehicle5d", "ddpg")],
-        800_000,
-        (700_000, 800_000),
+        *_table_budget("vehicle5d"),
         1,
         variants=_VEHICLE_VARIANTS,
     ),
