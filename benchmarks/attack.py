@@ -358,6 +358,8 @@ def main() -> None:
     quick = args.quick
     started = time.perf_counter()
     results: dict = {"machine": machine(), "quick": quick, "attack_rate": ATTACK_RATE}
+    results["engine"] = pair("env1")[0].engine  # ours: LCBT(engine="auto")
+    log(f"ours: torchrl_lcbt.LCBT, engine {results['engine']!r}")
 
     log("1. identity of decisions, ours vs baseline")
     results["identity"] = check_identity(quick)

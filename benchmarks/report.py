@@ -124,6 +124,15 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "correction 2 requires). It gives exactly the same selected nodes and node counts as ours on "
         "every stream below (checked in the run; the benchmark stops otherwise).",
         "",
+        f'**Ours** is `torchrl_lcbt.LCBT` as built by default (`engine="auto"`), here the '
+        f"`{results.get('engine', 'python')}` engine"
+        + (
+            " (`CompiledLCBT`: flat arrays and numba kernels, the Python engine's decisions bit for "
+            "bit; `pip install 'torchrl-lcbt[fast]'`)."
+            if results.get("engine") == "compiled"
+            else "."
+        ),
+        "",
         "**The streams** (`benchmarks/streams.py`) are synthetic, at the paper's settings (H = 10; "
         "M = 16, 81, 59049; d = 1, 2, 5; rho = 1/2, 1/sqrt 2, 2^(-1/5); nu1 = 4x, 1.5x, 1x the action "
         "box diameter; d_s = the grid cell diameter): episodes start uniformly in the state box and "

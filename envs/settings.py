@@ -250,6 +250,7 @@ def make_attack(
     norm: float | str = 2,
     representative: str = "center",
     counts: str = "cell",
+    engine: str = "auto",
     generator: torch.Generator | None = None,
     worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     update: str = "auto",
@@ -284,6 +285,7 @@ def make_attack(
         generator: random generator of the LCBT (for ``representative="uniform"``).
         counts: ``"cell"`` (the spec's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
             node), see :class:`torchrl_lcbt.LCBT`.
+        engine: LCBT's engine, ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`torchrl_lcbt.LCBT`).
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
         update: LCBT update mode, ``"auto"`` or ``"external"``.
         action_key: the action entry of the env.
@@ -334,6 +336,7 @@ def make_attack(
         representative=representative,
         generator=generator,
         counts=counts,
+        engine=engine,
     )
     return LCBTAttack(
         lcbt,

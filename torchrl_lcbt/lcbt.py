@@ -64,6 +64,10 @@ class LCBT:
             authors' code: one ``T`` per step and node, shared by all cells; ``Q_hat`` stays per
             cell, starts at 0 and is updated with the node's ``T``, so a node visited in any cell
             has a finite ``L`` in every cell). The spec allows the second as an option.
+        engine: ``"auto"`` (default: ``"compiled"`` where numba is installed and ``counts="cell"``,
+            else ``"python"``), ``"compiled"`` (a :class:`~torchrl_lcbt.compiled_lcbt.CompiledLCBT`:
+            flat arrays and numba kernels, the same decisions bit for bit) or ``"python"`` (plain
+            Python over lists and dicts, no dependency).
 
     Examples:
         >>> import torch
@@ -86,6 +90,18 @@ class LCBT:
         [2]
     """
 
+    def __new__(cls, *args, **kwargs):
+        if cls is LCBT and _resolve_engine(args, kwargs) == "compiled":
+            if not numba_available():
+                raise ImportError(
+                    "engine='compiled' needs numba (pip install 'torchrl-lcbt[fast]'); "
+                    "engine='python' needs nothing"
+                )
+            from torchrl_lcbt.compiled_lcbt import CompiledLCBT
+
+            cls = CompiledLCBT
+        return super().__new__(cls)
+
     def __init__(
         self,
         low: torch.Tensor | Sequence[float],
@@ -101,7 +117,11 @@ class LCBT:
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",
+        engine: str = "auto",
     ) -> None:
+        if engine not in _ENGINES:
+            raise ValueError(f"engine must be one of {_ENGINES}, got {engine!r}")
+        self.engine = "compiled" if type(self).__name__ == "CompiledLCBT" else "python"
         low = as_box("low", low)
         high = as_box("high", high, dtype=low.dtype)
         check_box(low, high, "action box")
@@ -732,7 +752,7 @@ class LCBT:
             raise ValueError(f"reward contains NaN: {rewards}")
         if min(cells) < 0 or max(cells) >= self.num_cells:
             raise ValueError(f"cell must lie in [0, {self.num_cells}), got values {cells}")
-        sizes = self.trees.sizes
+        sizes = self._tree_sizes()
         if not all(0 <= n < size for n, size, hit in zip(nodes, sizes, flags) if hit):
             for step, (selected, hit) in enumerate(zip(nodes, flags)):
                 if hit and not 0 <= selected < sizes[step]:
@@ -741,6 +761,30 @@ class LCBT:
                         f"(it has {sizes[step]} nodes)"
                     )
         return cells, nodes, rewards, flags
+
+    def _tree_sizes(self) -> list[int]:
+        return self.trees.sizes
+
+    def _update_rows(
+        self,
+        rows: np.ndarray,
+        lengths: np.ndarray,
+        cells: np.ndarray,
+        nodes: np.ndarray,
+        rewards: np.ndarray,
+        attacked: np.ndarray,
+    ) -> None:
+        """Applies the episodes held in rows ``rows`` of ``[E, H]`` arrays, in that order.
+
+        Episode ``i`` is the first ``lengths[i]`` steps of row ``rows[i]`` of ``cells``, ``nodes``
+        (int64), ``rewards`` (float64) and ``attacked`` (bool): the episode buffers of
+        :class:`~torchrl_lcbt.LCBTAttack`, read in place. Every episode is checked first.
+        """
+        lengths = lengths.tolist()
+        columns = [column[rows].tolist() for column in (cells, nodes, rewards, attacked)]
+        self._update_lists(
+            *([row[:length] for row, length in zip(column, lengths)] for column in columns)
+        )
 
     def _update_lists(
         self,
@@ -786,17 +830,7 @@ class LCBT:
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        expected = [self.horizon, self.num_cells, self.dim]
-        if state["shape"].tolist() != expected:
-            raise ValueError(
-                f"state_dict is for (horizon, num_cells, action dim) = {state['shape'].tolist()}, "
-                f"this LCBT has {expected}"
-            )
-        if ("node_counts" in state) != (self._node_counts is not None):
-            raise ValueError(
-                f"state_dict is from an LCBT with counts="
-                f"{'node' if 'node_counts' in state else 'cell'}, this one has counts={self.counts!r}"
-            )
+        self._check_state(state)
         self.trees.load_state_dict(state)
         self.statistics.load_state_dict(state)
         if self._node_counts is not None:
@@ -816,8 +850,55 @@ class LCBT:
         self._hot = [{} for _ in range(self.horizon)]
         self._root_key = (-1, -1)
 
+    def _check_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Raises if ``state`` is not for this LCBT's shape and ``counts``."""
+        expected = [self.horizon, self.num_cells, self.dim]
+        if state["shape"].tolist() != expected:
+            raise ValueError(
+                f"state_dict is for (horizon, num_cells, action dim) = {state['shape'].tolist()}, "
+                f"this LCBT has {expected}"
+            )
+        if ("node_counts" in state) != (self._node_counts is not None):
+            raise ValueError(
+                f"state_dict is from an LCBT with counts="
+                f"{'node' if 'node_counts' in state else 'cell'}, this one has counts={self.counts!r}"
+            )
+
 
 _EPISODE_KEYS = ("cell", "node", "reward", "attacked")
+_ENGINES = ("auto", "compiled", "python")
+# "auto" keeps the Python engine above this many (step, cell) pairs: the compiled one holds two
+# dense int64 arrays of that length.
+_COMPILED_PAIRS = 1 << 25
+
+
+def _resolve_engine(args: tuple, kwargs: dict) -> str:
+    """The engine ``LCBT(*args, **kwargs)`` builds (invalid arguments are left to ``__init__``)."""
+    engine = kwargs.get("engine", "auto")
+    if engine == "python" or engine not in _ENGINES:
+        return "python"
+    if kwargs.get("counts", "cell") != "cell":
+        return "python" if engine == "auto" else "compiled"  # "compiled" raises in __init__
+    if engine == "compiled":
+        return "compiled"
+    try:
+        horizon = kwargs["horizon"] if "horizon" in kwargs else args[2]
+        num_cells = kwargs["num_cells"] if "num_cells" in kwargs else args[3]
+        pairs = int(horizon) * int(num_cells)
+    except (IndexError, TypeError, ValueError):
+        return "python"
+    return "compiled" if 0 < pairs <= _COMPILED_PAIRS and numba_available() else "python"
+
+
+def numba_available() -> bool:
+    """Whether numba imports (the compiled engine's one dependency)."""
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 # Up to this many queries, select() walks each in plain Python (cheaper than the tensor path's fixed
 # cost); larger batches use the vectorised path. Both give the same nodes (tested).
 _SCALAR_QUERIES = 8

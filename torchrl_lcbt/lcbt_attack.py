@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict.utils import NestedKey
 
@@ -202,13 +203,7 @@ class LCBTAttack(ActionAttack):
             attacked,
         )
         if done:
-            length = step + 1
-            self.lcbt._update_lists(
-                [cells[0, :length].tolist()],
-                [nodes[0, :length].tolist()],
-                [rewards[0, :length].tolist()],
-                [flags[0, :length].tolist()],
-            )
+            self.lcbt._update_rows(_FIRST_ROW, np.array([step + 1]), *self._buffer_views)
 
     def _after_step(self, record, reward, done) -> None:
         if self.update != "auto":
@@ -234,12 +229,12 @@ class LCBTAttack(ActionAttack):
         ended = done.nonzero().squeeze(-1)  # ties: lower environment index first
         if ended.numel() == 0:
             return
-        # One tolist per column for all the episodes that end here, then the lists are applied in
-        # that order (LCBT._update_lists checks them all first, as update_episode would).
-        lengths = (record["step"][ended] + 1).tolist()
-        columns = [buffer[key][ended].tolist() for key in _BUFFER_KEYS]
-        self.lcbt._update_lists(
-            *([row[:length] for row, length in zip(column, lengths)] for column in columns)
+        # The episodes that end here, read in place from the buffers and applied in that order
+        # (LCBT._update_rows checks them all first, as update_episode would).
+        self.lcbt._update_rows(
+            ended.numpy(),
+            (record["step"][ended] + 1).numpy().astype(np.int64, copy=False),
+            *self._buffer_views,
         )
 
     # ------------------------------------------------------------------ persistence
@@ -259,3 +254,4 @@ class LCBTAttack(ActionAttack):
 
 
 _BUFFER_KEYS = ("cell", "node", "reward", "attacked")
+_FIRST_ROW = np.zeros(1, dtype=np.int64)

@@ -1,0 +1,374 @@
+"""Compiled (numba) kernels of :class:`~torchrl_lcbt.compiled_lcbt.CompiledLCBT`.
+
+The same arithmetic, in the same order, as the Python engine of :class:`~torchrl_lcbt.LCBT`
+(``_log_root``, ``_lower``, ``closure_upper``, ``walk_exact``, ``_check_lists`` and ``_apply``), on
+flat arrays instead of lists and dicts, so that both engines take the same decisions bit for bit
+(``tests/test_lcbt_paths.py``, ``tests/test_compiled_lcbt.py``). No ``fastmath``: IEEE evaluation
+in source order.
+
+Layout (``H`` trees sharing a node capacity ``C``; ``S`` statistics slots; a hash table of ``2^p``):
+
+- ``tree [4, H, C]`` int64: ``LEFT`` (left child id, -1 at a leaf; the right child is ``left + 1``),
+  ``DEPTH``, ``PARENT``, ``INDEX`` (the ``I`` of ``(D, I)``); ``boxes [3, H, C, d]`` float64: ``LOW``,
+  ``HIGH``, ``CENTER``; ``meta [3, H]`` int64: ``SIZE``, ``LEFTMOST`` (the leaf reached by always
+  going left), ``MAX_DEPTH``.
+- ``slots [4, S]`` int64, one slot per visited ``(step, cell, node)``: ``NEXT`` (the pair's next slot,
+  -1 at the end), ``NODE``, ``PAIR`` (``step * M + cell``), ``COUNT`` (``T``); ``mean [S]`` float64
+  (``Q_hat``).
+- ``table [2, 2^p]`` int64: keys and values of an open-addressing hash table (linear probing, at most
+  half full) from ``(pair << 32) | node`` to the slot, and from ``(pair << 32) | HEAD`` to the first
+  slot of the pair's list, so that memory follows the visited pairs, not ``H * M``.
+- ``counters [5]`` int64: ``k``, the total node count, slots used, table entries used, and the stamp
+  that numbers the walks (``scratch_int [3, C]``: ``OWN_STAMP``, ``CLOSURE_STAMP``, ``ORDER``;
+  ``scratch_float [2, C]``: ``OWN_VALUE``, ``UPPER``; valid where the stamp matches).
+
+Kernels never allocate state: :func:`apply_episodes` returns :data:`NEEDS_ROOM` before changing
+anything when the capacities could be exceeded, and the caller grows the arrays and calls again.
+Arguments are few and packed: a kernel call costs about 0.1 us per argument to dispatch.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+# Explicit signatures on the entry points: each is compiled (or loaded from numba's on-disk cache)
+# when this module is imported, never in the middle of a run, and inputs of another type are
+# rejected rather than compiled for. The helpers they call are compiled into them (no signature:
+# a cached entry point never compiles them again). State arrays are C-contiguous; inputs may be
+# any layout.
+_i64, _f64 = types.int64, types.float64
+_in1 = types.Array(types.int64, 1, "A")
+_in2 = types.Array(types.int64, 2, "A")
+_f2 = types.Array(types.float64, 2, "A")
+_b2 = types.Array(types.boolean, 2, "A")
+_c1 = types.Array(types.int64, 1, "C")
+_c2 = types.Array(types.int64, 2, "C")
+_c3 = types.Array(types.int64, 3, "C")
+_d1 = types.Array(types.float64, 1, "C")
+_d2 = types.Array(types.float64, 2, "C")
+_d4 = types.Array(types.float64, 4, "C")
+_OPTIONS = dict(cache=True, nogil=True)
+
+NEG_INF = -math.inf
+EMPTY = -1
+HEAD = (1 << 32) - 1  # the node field of a pair's list-head key (node ids stay below it)
+NEEDS_ROOM = -2
+LEFT, DEPTH, PARENT, INDEX = 0, 1, 2, 3
+LOW, HIGH, CENTER = 0, 1, 2
+SIZE, LEFTMOST, MAX_DEPTH = 0, 1, 2
+NEXT, NODE, PAIR, COUNT = 0, 1, 2, 3
+EPISODES, NODES, SLOTS, ENTRIES, STAMP = 0, 1, 2, 3, 4
+OWN_STAMP, CLOSURE_STAMP, ORDER = 0, 1, 2
+OWN_VALUE, UPPER = 0, 1
+
+
+@njit(**_OPTIONS)
+def _hash(key, mask):
+    # The splitmix64 finaliser: every key bit moves the low bits used as the position.
+    x = np.uint64(key)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    x = x ^ (x >> np.uint64(31))
+    return np.int64(x & np.uint64(mask))
+
+
+@njit(**_OPTIONS)
+def _probe(table, key):
+    """The position holding ``key``, or the empty position where it would go."""
+    keys = table[0]
+    mask = keys.shape[0] - 1
+    position = _hash(key, mask)
+    while True:
+        found = keys[position]
+        if found == key or found == EMPTY:
+            return position
+        position = (position + 1) & mask
+
+
+@njit(**_OPTIONS)
+def find(table, key):
+    """The value stored under ``key``, or -1."""
+    position = _probe(table, key)
+    return table[1, position] if table[0, position] == key else -1
+
+
+@njit(**_OPTIONS)
+def store(table, key, value):
+    """Sets ``key -> value``; returns 1 if the key is new, else 0."""
+    position = _probe(table, key)
+    new = 1 if table[0, position] == EMPTY else 0
+    table[0, position] = key
+    table[1, position] = value
+    return new
+
+
+@njit(types.void(_c2, _c2), **_OPTIONS)
+def rehash(old, table):
+    """Inserts every entry of ``old`` into the (empty, larger) ``table``."""
+    for position in range(old.shape[1]):
+        if old[0, position] != EMPTY:
+            store(table, old[0, position], old[1, position])
+
+
+@njit(**_OPTIONS)
+def log_root(counters, num_cells, delta):
+    """``u = sqrt(ln(2 M k sum|T| / delta))`` with ``k >= 1`` (LCBT._log_root)."""
+    k = counters[EPISODES] if counters[EPISODES] > 1 else 1
+    return math.sqrt(math.log(2 * num_cells * k * counters[NODES] / delta))
+
+
+@njit(**_OPTIONS)
+def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, table, slots, mean,
+          scratch_int, scratch_float, stamp):  # fmt: skip
+    """WorTraverse of one (step, cell): exact ``B`` over the visited closure, then the walk."""
+    slot = find(table, ((step * num_cells + cell) << 32) | HEAD)
+    if slot < 0:
+        return meta[LEFTMOST, step]  # no statistics: every B is -inf, the walk goes left
+    scale = (horizon - step) * root
+    left, depth, parent = tree[LEFT, step], tree[DEPTH, step], tree[PARENT, step]
+    own_stamp, closure_stamp, order = (
+        scratch_int[OWN_STAMP],
+        scratch_int[CLOSURE_STAMP],
+        scratch_int[ORDER],
+    )
+    own_value, upper = scratch_float[OWN_VALUE], scratch_float[UPPER]
+    members = 0
+    while slot >= 0:
+        node = slots[NODE, slot]
+        visits = slots[COUNT, slot]
+        if visits > 0:
+            # LCBT._lower: Q_hat - (H - t) u / sqrt(2T) - L_s d_s - nu1 rho^D, in that order.
+            value = mean[slot] - scale / math.sqrt(2.0 * visits) - state_term - sizes[depth[node]]
+        else:
+            value = NEG_INF
+        own_stamp[node] = stamp
+        own_value[node] = value
+        while node >= 0 and closure_stamp[node] != stamp:
+            closure_stamp[node] = stamp
+            order[members] = node
+            members += 1
+            node = parent[node]
+        slot = slots[NEXT, slot]
+    closure = np.sort(order[:members])
+    # closure_upper: children (larger ids) before their parents; Python's min and max.
+    for position in range(members - 1, -1, -1):
+        node = closure[position]
+        own = own_value[node] if own_stamp[node] == stamp else NEG_INF
+        child = left[node]
+        if child < 0:
+            upper[node] = own
+        else:
+            b_left = upper[child] if closure_stamp[child] == stamp else NEG_INF
+            b_right = upper[child + 1] if closure_stamp[child + 1] == stamp else NEG_INF
+            below = b_right if b_right < b_left else b_left
+            upper[node] = below if below > own else own
+    # walk_exact: left on ties.
+    node = 0
+    while left[node] >= 0:
+        child = left[node]
+        b_left = upper[child] if closure_stamp[child] == stamp else NEG_INF
+        b_right = upper[child + 1] if closure_stamp[child + 1] == stamp else NEG_INF
+        node = child + 1 if b_left > b_right else child
+    return node
+
+
+@njit(
+    [
+        _i64(
+            _in1,
+            _in1,
+            _c1,
+            types.Array(dtype, 2, "C"),
+            _i64,
+            _i64,
+            _f64,
+            _f64,
+            _d1,
+            _c3,
+            _d4,
+            _c2,
+            _c2,
+            _c2,
+            _d1,
+            _c2,
+            _d2,
+            _c1,
+        )
+        for dtype in (types.float32, types.float64)
+    ],
+    **_OPTIONS,
+)
+def select(steps, cells, nodes, actions, horizon, num_cells, delta, state_term, sizes, tree, boxes,
+           meta, table, slots, mean, scratch_int, scratch_float, counters):  # fmt: skip
+    """WorTraverse for every query, each distinct (step, cell) walked once per call.
+
+    Writes the nodes, and their boxes' centres into ``actions`` when it has a row per query (the
+    cast to its dtype is numpy's). Returns the first query out of range (nothing is selected), or -1.
+    """
+    queries = steps.shape[0]
+    for query in range(queries):
+        if not (0 <= steps[query] < horizon and 0 <= cells[query] < num_cells):
+            return query
+    root = log_root(counters, num_cells, delta)
+    capacity = 1
+    while capacity < 2 * queries:
+        capacity *= 2
+    memo = np.full((2, capacity if queries > 1 else 1), EMPTY, dtype=np.int64)
+    for query in range(queries):
+        step, cell = steps[query], cells[query]
+        pair = step * num_cells + cell
+        node = find(memo, pair) if queries > 1 else -1
+        if node < 0:
+            counters[STAMP] += 1
+            node = _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta,
+                         table, slots, mean, scratch_int, scratch_float, counters[STAMP])  # fmt: skip
+            if queries > 1:
+                store(memo, pair, node)
+        nodes[query] = node
+    if actions.shape[0] == queries:
+        for query in range(queries):
+            for axis in range(actions.shape[1]):
+                actions[query, axis] = boxes[CENTER, steps[query], nodes[query], axis]
+    return -1
+
+
+@njit(**_OPTIONS)
+def _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta):
+    """Index in ``rows`` of the first episode LCBT._check_lists would reject, or -1."""
+    for position in range(rows.shape[0]):
+        row, length = rows[position], lengths[position]
+        if not 1 <= length <= horizon:
+            return position
+        for step in range(length):
+            reward = rewards[row, step]
+            if reward != reward:
+                return position
+            if not 0 <= cells[row, step] < num_cells:
+                return position
+            if attacked[row, step] and not 0 <= nodes[row, step] < meta[SIZE, step]:
+                return position
+    return -1
+
+
+@njit(**_OPTIONS)
+def _has_room(episodes, horizon, sizes, tree, meta, table, slots, counters):
+    """Whether ``episodes`` more episodes fit: one expansion and one slot (two entries) per step."""
+    if np.max(meta[SIZE]) + 2 * episodes > tree.shape[2]:
+        return False
+    if counters[SLOTS] + horizon * episodes > slots.shape[1]:
+        return False
+    if 2 * (counters[ENTRIES] + 2 * horizon * episodes) > table.shape[1]:
+        return False
+    return np.max(meta[MAX_DEPTH]) + episodes + 1 < sizes.shape[0]
+
+
+@njit(types.void(_i64, _i64, _c3, _d4, _c2), **_OPTIONS)
+def expand(step, node, tree, boxes, meta):
+    """CoverTrees.expand: two children splitting the node's box at the midpoint of axis D mod d."""
+    first = meta[SIZE, step]
+    node_depth = tree[DEPTH, step, node]
+    dim = boxes.shape[3]
+    split = node_depth % dim
+    middle = (boxes[LOW, step, node, split] + boxes[HIGH, step, node, split]) / 2
+    for offset in range(2):
+        child = first + offset
+        tree[LEFT, step, child] = -1
+        tree[DEPTH, step, child] = node_depth + 1
+        tree[PARENT, step, child] = node
+        tree[INDEX, step, child] = 2 * tree[INDEX, step, node] - 1 + offset
+        for axis in range(dim):
+            boxes[LOW, step, child, axis] = boxes[LOW, step, node, axis]
+            boxes[HIGH, step, child, axis] = boxes[HIGH, step, node, axis]
+    boxes[HIGH, step, first, split] = middle
+    boxes[LOW, step, first + 1, split] = middle
+    for offset in range(2):
+        for axis in range(dim):
+            low = boxes[LOW, step, first + offset, axis]
+            boxes[CENTER, step, first + offset, axis] = (
+                low + boxes[HIGH, step, first + offset, axis]
+            ) / 2
+    tree[LEFT, step, node] = first
+    if meta[LEFTMOST, step] == node:
+        meta[LEFTMOST, step] = first
+    meta[SIZE, step] = first + 2
+    if node_depth + 1 > meta[MAX_DEPTH, step]:
+        meta[MAX_DEPTH, step] = node_depth + 1
+
+
+@njit(
+    _i64(
+        _in1, _in1, _in2, _in2, _f2, _b2, _i64, _i64, _f64, _d1, _c3, _d4, _c2, _c2, _c2, _d1, _c1
+    ),
+    **_OPTIONS,
+)
+def apply_episodes(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, delta, sizes,
+                   tree, boxes, meta, table, slots, mean, counters):  # fmt: skip
+    """LCBT._apply for each episode ``rows[i]`` (its first ``lengths[i]`` steps), in that order.
+
+    Every episode is checked first: returns the index of the first invalid one, or
+    :data:`NEEDS_ROOM` (nothing applied in either case), or -1 once all are applied.
+    """
+    bad = _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta)
+    if bad >= 0:
+        return bad
+    if not _has_room(rows.shape[0], horizon, sizes, tree, meta, table, slots, counters):
+        return NEEDS_ROOM
+    for position in range(rows.shape[0]):
+        row, length = rows[position], lengths[position]
+        counters[EPISODES] += 1
+        root = log_root(counters, num_cells, delta)
+        continuation = 0.0  # G: sum of the rewards after step h
+        weight = 1.0  # rho_IS: product of the importance weights after step h
+        for step in range(length - 1, -1, -1):
+            reward = rewards[row, step]
+            hit = attacked[row, step]
+            if hit:
+                node = nodes[row, step]
+                value = reward + continuation * weight
+                pair = step * num_cells + cells[row, step]
+                slot = find(table, (pair << 32) | node)
+                if slot < 0:
+                    visits = 1
+                    slot = counters[SLOTS]
+                    counters[SLOTS] += 1
+                    slots[NODE, slot] = node
+                    slots[PAIR, slot] = pair
+                    slots[COUNT, slot] = 1
+                    mean[slot] = (1 - 1 / 1) * 0.0 + value / 1
+                    slots[NEXT, slot] = find(table, (pair << 32) | HEAD)
+                    counters[ENTRIES] += store(table, (pair << 32) | HEAD, slot)
+                    counters[ENTRIES] += store(table, (pair << 32) | node, slot)
+                else:
+                    visits = slots[COUNT, slot] + 1
+                    mean[slot] = (1 - 1 / visits) * mean[slot] + value / visits
+                    slots[COUNT, slot] = visits
+                # Expansion rule, with this episode's k and the current node count.
+                if tree[LEFT, step, node] < 0:
+                    radius = (horizon - step) * root / math.sqrt(2.0 * visits)
+                    if sizes[tree[DEPTH, step, node]] >= radius:
+                        expand(step, node, tree, boxes, meta)
+                        counters[NODES] += 2
+                        root = log_root(counters, num_cells, delta)
+            # Correction 1: G and rho_IS advance at every step, attacked or not.
+            continuation = reward + continuation
+            weight = (0.0 if hit else 1.0) * weight
+    return -1
+
+
+@njit(_i64(_c1, _c1, _c1, _d1, _c2, _c2, _d1), **_OPTIONS)
+def load_slots(pairs, nodes, counts, means, table, slots, mean):
+    """Loads statistics entries, in order, into empty arrays; returns the table entries used."""
+    entries = 0
+    for slot in range(pairs.shape[0]):
+        pair = pairs[slot]
+        slots[NODE, slot] = nodes[slot]
+        slots[PAIR, slot] = pair
+        slots[COUNT, slot] = counts[slot]
+        mean[slot] = means[slot]
+        slots[NEXT, slot] = find(table, (pair << 32) | HEAD)
+        entries += store(table, (pair << 32) | HEAD, slot)
+        entries += store(table, (pair << 32) | nodes[slot], slot)
+    return entries

@@ -1,0 +1,478 @@
+"""LCBT with its trees and statistics in flat arrays, selected and updated by compiled kernels.
+
+:class:`CompiledLCBT` is what ``LCBT(..., engine="compiled")`` (and ``engine="auto"`` where numba is
+installed) builds. It takes the decisions of the Python engine bit for bit (same arithmetic in the same
+order, :mod:`._kernels`) at a fraction of the cost: a select walks the cell's visited closure in
+compiled code, an update runs the whole backward pass of each episode there, and a batch of queries or
+of finished episodes is one call. Everything else of :class:`~torchrl_lcbt.LCBT` (``bounds``,
+``state_dict``, the ``trees`` and ``statistics`` views) reads the same state: the two views are
+rebuilt from the arrays when read after an update (for inspection; the attack never reads them).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from torchrl_lcbt import _kernels as kernels
+from torchrl_lcbt.cover_tree import CoverTrees
+from torchrl_lcbt.lcbt import LCBT
+from torchrl_lcbt.statistics import SparseStatistics
+
+__all__ = ["CompiledLCBT"]
+
+# Depths for which nu1 * rho**D is tabulated up front (grown when a tree gets near).
+_SIZE_TERMS = 256
+_FIRST_ROW = np.zeros(1, dtype=np.int64)
+
+
+class CompiledLCBT(LCBT):
+    """:class:`~torchrl_lcbt.LCBT` on arrays and compiled kernels (``counts="cell"`` only).
+
+    Takes the arguments of :class:`~torchrl_lcbt.LCBT`. Build it with ``LCBT(..., engine="compiled")``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_lcbt import LCBT
+        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4, engine="compiled")
+        >>> type(lcbt).__name__, lcbt.num_nodes
+        ('CompiledLCBT', 6)
+        >>> lcbt.update_episode(
+        ...     cell=torch.tensor([2, 3]),
+        ...     node=torch.tensor([1, 1]),
+        ...     reward=torch.tensor([0.5, 1.0]),
+        ...     attacked=torch.tensor([True, True]),
+        ... )
+        >>> lcbt.select(torch.tensor([0, 0]), torch.tensor([2, 1]))[0].tolist()
+        [2, 1]
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        # Before LCBT.__init__: it sets ``_episodes``, ``trees`` and ``statistics`` (properties here).
+        self._counters = np.zeros(
+            5, dtype=np.int64
+        )  # see _kernels: k, nodes, slots, entries, stamp
+        self._version = 0
+        self._views: dict[str, tuple[int, object]] = {}
+        counts = kwargs.get("counts", "cell")  # keyword-only in LCBT
+        if counts != "cell":
+            raise ValueError(
+                f"engine='compiled' implements counts='cell' only, got counts={counts!r} "
+                "(use engine='python')"
+            )
+        kwargs["engine"] = "compiled"
+        super().__init__(*args, **kwargs)
+        self._allocate(nodes=64, slots=1024)
+        self._reset_trees()
+
+    # ------------------------------------------------------------------ state arrays
+    def _allocate(self, nodes: int, slots: int) -> None:
+        """Empty state arrays (layout: :mod:`torchrl_lcbt._kernels`)."""
+        horizon = self.horizon
+        self._tree = np.zeros((4, horizon, nodes), dtype=np.int64)
+        self._tree[kernels.LEFT] = -1
+        self._tree[kernels.PARENT] = -1
+        self._tree[kernels.INDEX] = 1
+        self._boxes = np.zeros((3, horizon, nodes, self.dim), dtype=np.float64)
+        self._meta = np.zeros((3, horizon), dtype=np.int64)
+        self._slots = np.zeros((4, slots), dtype=np.int64)
+        self._mean = np.zeros(slots, dtype=np.float64)
+        self._table = np.full((2, 4 * slots), kernels.EMPTY, dtype=np.int64)
+        self._scratch(nodes)
+        self._sizes = np.array([self.size_term(depth) for depth in range(_SIZE_TERMS)])
+        self._no_actions = np.empty((0, self.dim), dtype=np.float64)
+        self._one_query = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
+
+    def _scratch(self, nodes: int) -> None:
+        self._scratch_int = np.zeros((3, nodes), dtype=np.int64)
+        self._scratch_float = np.zeros((2, nodes), dtype=np.float64)
+
+    def _reset_trees(self) -> None:
+        """Every tree: the root (the action box) and its two children (Algorithm 1, line 1)."""
+        low, high = self.low.double().numpy(), self.high.double().numpy()
+        boxes = self._boxes
+        boxes[kernels.LOW, :, 0], boxes[kernels.HIGH, :, 0] = low, high
+        boxes[kernels.CENTER, :, 0] = (low + high) / 2
+        self._meta[kernels.SIZE] = 1
+        for step in range(self.horizon):
+            kernels.expand(step, 0, self._tree, self._boxes, self._meta)
+        self._counters[kernels.NODES] = 3 * self.horizon
+
+    def _make_room(self, episodes: int) -> None:
+        """Room for ``episodes`` more episodes (what ``apply_episodes`` checks), grown by doubling."""
+        nodes = self._tree.shape[2]
+        needed = int(self._meta[kernels.SIZE].max()) + 2 * episodes
+        if needed > nodes:
+            capacity = max(needed, 2 * nodes)
+            tree = np.zeros((4, self.horizon, capacity), dtype=np.int64)
+            tree[kernels.LEFT] = -1
+            tree[kernels.PARENT] = -1
+            tree[kernels.INDEX] = 1
+            tree[:, :, :nodes] = self._tree
+            boxes = np.zeros((3, self.horizon, capacity, self.dim), dtype=np.float64)
+            boxes[:, :, :nodes] = self._boxes
+            self._tree, self._boxes = tree, boxes
+            self._scratch(capacity)
+        slots, used = self._slots.shape[1], int(self._counters[kernels.SLOTS])
+        needed = used + self.horizon * episodes
+        if needed > slots:
+            capacity = max(needed, 2 * slots)
+            grown = np.zeros((4, capacity), dtype=np.int64)
+            grown[:, :used] = self._slots[:, :used]
+            mean = np.zeros(capacity, dtype=np.float64)
+            mean[:used] = self._mean[:used]
+            self._slots, self._mean = grown, mean
+        # At most two new table entries per step (a slot and its pair's list head); at most half full.
+        entries = int(self._counters[kernels.ENTRIES]) + 2 * self.horizon * episodes
+        if 2 * entries > self._table.shape[1]:
+            table = np.full((2, 1 << (4 * entries).bit_length()), kernels.EMPTY, dtype=np.int64)
+            kernels.rehash(self._table, table)
+            self._table = table
+        deepest = int(self._meta[kernels.MAX_DEPTH].max()) + episodes + 1
+        if deepest >= self._sizes.shape[0]:
+            self._sizes = np.array([self.size_term(depth) for depth in range(2 * deepest)])
+
+    # ------------------------------------------------------------------ LCBT's state, from the arrays
+    @property
+    def _episodes(self) -> int:
+        return int(self._counters[kernels.EPISODES])
+
+    @_episodes.setter
+    def _episodes(self, value: int) -> None:
+        self._counters[kernels.EPISODES] = value
+
+    @property
+    def num_nodes(self) -> int:
+        """``sum_h |T^h|``, the total node count over the ``H`` trees."""
+        return int(self._counters[kernels.NODES])
+
+    @property
+    def trees(self) -> CoverTrees:
+        """The trees as a :class:`~torchrl_lcbt.cover_tree.CoverTrees` (rebuilt after updates)."""
+        return self._view("trees", self._build_trees)
+
+    @trees.setter
+    def trees(self, value: CoverTrees) -> None:  # LCBT.__init__; the arrays are the state
+        self._views.pop("trees", None)
+
+    @property
+    def statistics(self) -> SparseStatistics:
+        """The statistics as a :class:`~torchrl_lcbt.statistics.SparseStatistics` (rebuilt after updates)."""
+        return self._view("statistics", self._build_statistics)
+
+    @statistics.setter
+    def statistics(self, value: SparseStatistics) -> None:
+        self._views.pop("statistics", None)
+
+    def _view(self, name: str, build):
+        cached = self._views.get(name)
+        if cached is None or cached[0] != self._version:
+            cached = self._views[name] = (self._version, build())
+        return cached[1]
+
+    def _build_trees(self) -> CoverTrees:
+        trees = CoverTrees(self.low.double(), self.high.double(), self.horizon)
+        trees.load_state_dict(self._tree_state())
+        return trees
+
+    def _build_statistics(self) -> SparseStatistics:
+        statistics = SparseStatistics(self.horizon)
+        statistics.load_state_dict(self._statistics_state())
+        return statistics
+
+    def _tree_sizes(self) -> list[int]:
+        return self._meta[kernels.SIZE].tolist()
+
+    def _log_root(self) -> float:
+        key = (self._episodes, self.num_nodes)
+        if key != self._root_key:
+            k = max(key[0], 1)
+            self._root = math.sqrt(math.log(2 * self.num_cells * k * key[1] / self.delta))
+            self._root_key = key
+        return self._root
+
+    def _invalidate(self) -> None:
+        self._version += 1
+        super()._invalidate()
+
+    def node_index(self, step: int) -> torch.Tensor:
+        step = self._check_step_int(step)
+        size = int(self._meta[kernels.SIZE, step])
+        tree = self._tree[:, step, :size]
+        return torch.from_numpy(np.stack([tree[kernels.DEPTH], tree[kernels.INDEX]], axis=-1))
+
+    def nbytes(self) -> int:
+        """Bytes of the state arrays (trees, statistics, hash table and scratch)."""
+        return sum(value.nbytes for value in vars(self).values() if isinstance(value, np.ndarray))
+
+    # ------------------------------------------------------------------ select
+    def select(self, step: torch.Tensor, cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Selects the worst node for each ``(step, cell)`` pair (as :meth:`LCBT.select`)."""
+        if (
+            type(step) is torch.Tensor
+            and type(cell) is torch.Tensor
+            and step.dtype == torch.int64
+            and cell.dtype == torch.int64
+            and step.ndim == 1
+            and step.shape == cell.shape
+            and step.device.type == cell.device.type == "cpu"
+        ):
+            steps, cells = step.numpy(), cell.numpy()
+        else:
+            steps = np.array(self._check_long("step", step, self.horizon), dtype=np.int64)
+            cells = np.array(self._check_long("cell", cell, self.num_cells), dtype=np.int64)
+            if len(cells) != len(steps):
+                raise ValueError(
+                    f"step and cell must have the same shape, got {tuple(step.shape)} and "
+                    f"{tuple(cell.shape)}"
+                )
+        nodes, actions = self._select_arrays(steps, cells, step, cell)
+        return torch.from_numpy(nodes), actions
+
+    def _select_pair(self, step: int, cell: int) -> tuple[int, torch.Tensor]:
+        steps, cells = self._one_query
+        steps[0], cells[0] = step, cell
+        nodes, actions = self._select_arrays(steps, cells, step, cell)
+        return nodes.item(), actions
+
+    def _select_arrays(self, steps, cells, step, cell) -> tuple[np.ndarray, torch.Tensor]:
+        """``(nodes, actions)`` of the queries (``step``, ``cell``: the caller's, for errors)."""
+        queries = steps.shape[0]
+        nodes = np.empty(queries, dtype=np.int64)
+        centers = self.representative == "center" and self._np_dtype is not None
+        actions = np.empty((queries, self.dim), self._np_dtype) if centers else self._no_actions
+        bad = kernels.select(
+            steps,
+            cells,
+            nodes,
+            actions,
+            self.horizon,
+            self.num_cells,
+            self.delta,
+            self._state_term,
+            self._sizes,
+            self._tree,
+            self._boxes,
+            self._meta,
+            self._table,
+            self._slots,
+            self._mean,
+            self._scratch_int,
+            self._scratch_float,
+            self._counters,
+        )
+        if bad >= 0:  # raises the usual errors
+            self._check_long("step", torch.as_tensor(step).reshape(-1), self.horizon)
+            self._check_long("cell", torch.as_tensor(cell).reshape(-1), self.num_cells)
+        if centers:
+            return nodes, torch.from_numpy(actions)
+        return nodes, self._actions_np(steps, nodes)
+
+    def _actions_np(self, steps: np.ndarray, nodes: np.ndarray) -> torch.Tensor:
+        """The representative actions ``[B, d]`` (dtype of ``low``), as :meth:`LCBT._actions`."""
+        if self.representative == "center":
+            return torch.from_numpy(self._boxes[kernels.CENTER, steps, nodes]).to(self.low.dtype)
+        low = torch.from_numpy(self._boxes[kernels.LOW, steps, nodes])
+        high = torch.from_numpy(self._boxes[kernels.HIGH, steps, nodes])
+        noise = torch.rand(low.shape, dtype=low.dtype, generator=self.generator)
+        return (low + (high - low) * noise).to(self.low.dtype)
+
+    def _actions(self, steps, nodes, node=None) -> torch.Tensor:
+        return self._actions_np(
+            np.asarray(steps, dtype=np.int64), np.asarray(nodes, dtype=np.int64)
+        )
+
+    # ------------------------------------------------------------------ update
+    def update_episode(self, cell, node, reward, attacked) -> None:
+        columns = (cell, node, reward, attacked)
+        if all(type(column) is torch.Tensor and column.ndim == 1 for column in columns) and (
+            cell.dtype == node.dtype == torch.int64
+            and reward.dtype == torch.float64
+            and attacked.dtype == torch.bool
+            and cell.shape == node.shape == reward.shape == attacked.shape
+        ):
+            # Tensors of the expected types: read in place, checked by the kernel.
+            self._update_rows(
+                _FIRST_ROW,
+                np.array([cell.shape[0]], dtype=np.int64),
+                *(column.numpy()[None] for column in columns),
+            )
+            return
+        super().update_episode(cell, node, reward, attacked)  # converts, checks, then _apply
+
+    def _apply(self, cells, nodes, rewards, attacked) -> None:
+        """One checked episode given as lists (LCBT.update_episode and LCBT.update)."""
+        columns = (
+            np.array([cells], dtype=np.int64),
+            np.array([nodes], dtype=np.int64),
+            np.array([rewards], dtype=np.float64),
+            np.array([attacked], dtype=np.bool_),
+        )
+        self._apply_rows(_FIRST_ROW, np.array([len(cells)], dtype=np.int64), *columns)
+
+    def _update_lists(self, cells, nodes, rewards, attacked) -> None:
+        if not cells:
+            return
+        lengths = [len(row) for row in cells]
+        if not 1 <= min(lengths) <= max(lengths) <= self.horizon:
+            super()._update_lists(cells, nodes, rewards, attacked)  # raises the usual error
+        columns = []
+        for rows, dtype, fill in (
+            (cells, np.int64, 0),
+            (nodes, np.int64, -1),
+            (rewards, np.float64, 0.0),
+            (attacked, np.bool_, False),
+        ):
+            column = np.full((len(rows), max(lengths)), fill, dtype=dtype)
+            for position, row in enumerate(rows):
+                column[position, : len(row)] = row
+            columns.append(column)
+        self._update_rows(np.arange(len(cells), dtype=np.int64), np.array(lengths), *columns)
+
+    def _update_rows(self, rows, lengths, cells, nodes, rewards, attacked) -> None:
+        if rows.shape[0]:
+            self._apply_rows(rows, lengths, cells, nodes, rewards, attacked)
+            self._invalidate()
+
+    def _apply_rows(self, rows, lengths, cells, nodes, rewards, attacked) -> None:
+        """``apply_episodes``, after growing the arrays if it asks; its errors raised as LCBT's."""
+        while True:
+            bad = kernels.apply_episodes(
+                rows,
+                lengths,
+                cells,
+                nodes,
+                rewards,
+                attacked,
+                self.horizon,
+                self.num_cells,
+                self.delta,
+                self._sizes,
+                self._tree,
+                self._boxes,
+                self._meta,
+                self._table,
+                self._slots,
+                self._mean,
+                self._counters,
+            )
+            if bad != kernels.NEEDS_ROOM:
+                break
+            self._make_room(rows.shape[0])
+        if bad >= 0:
+            row, length = int(rows[bad]), int(lengths[bad])
+            if not 1 <= length <= self.horizon:
+                raise ValueError(
+                    f"an episode must have between 1 and horizon={self.horizon} steps, got {length}"
+                )
+            self._check_lists(
+                *(column[row, :length].tolist() for column in (cells, nodes, rewards, attacked))
+            )
+            raise AssertionError(
+                "apply_episodes and LCBT._check_lists disagree"
+            )  # pragma: no cover
+
+    # ------------------------------------------------------------------ persistence
+    def _tree_state(self) -> dict[str, torch.Tensor]:
+        sizes = self._meta[kernels.SIZE].tolist()
+
+        def column(array: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(
+                np.concatenate([array[step, :size] for step, size in enumerate(sizes)])
+            )
+
+        return {
+            "tree_sizes": torch.tensor(sizes, dtype=torch.long),
+            "tree_depth": column(self._tree[kernels.DEPTH]),
+            "tree_index": column(self._tree[kernels.INDEX]),
+            "tree_left": column(self._tree[kernels.LEFT]),
+            "tree_box_low": column(self._boxes[kernels.LOW]),
+            "tree_box_high": column(self._boxes[kernels.HIGH]),
+        }
+
+    def _statistics_state(self) -> dict[str, torch.Tensor]:
+        used = int(self._counters[kernels.SLOTS])
+        slots = self._slots[:, :used]
+        pair = slots[kernels.PAIR]
+        step = pair // self.num_cells
+        # Per tree, in insertion (slot) order, as SparseStatistics stores them.
+        order = np.argsort(step, kind="stable")
+        return {
+            "stats_sizes": torch.from_numpy(np.bincount(step, minlength=self.horizon)),
+            "stats_cell": torch.from_numpy((pair % self.num_cells)[order]),
+            "stats_node": torch.from_numpy(slots[kernels.NODE][order]),
+            "stats_count": torch.from_numpy(slots[kernels.COUNT][order]),
+            "stats_mean": torch.from_numpy(self._mean[:used][order]),
+        }
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """The whole state as tensors: the keys and values of the Python engine's."""
+        state = {
+            "episodes": torch.tensor(self._episodes, dtype=torch.long),
+            "shape": torch.tensor([self.horizon, self.num_cells, self.dim], dtype=torch.long),
+            **self._tree_state(),
+            **self._statistics_state(),
+        }
+        if self.generator is not None:
+            state["generator_state"] = self.generator.get_state()
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self._check_state(state)
+        sizes = state["tree_sizes"].tolist()
+        if len(sizes) != self.horizon:
+            raise ValueError(
+                f"state_dict holds {len(sizes)} trees, expected horizon={self.horizon} trees"
+            )
+        counts = state["stats_sizes"].tolist()
+        if len(counts) != self.horizon:
+            raise ValueError(
+                f"state_dict holds statistics for {len(counts)} steps, expected "
+                f"horizon={self.horizon}"
+            )
+        used = sum(counts)
+        self._allocate(nodes=max(64, max(sizes)), slots=max(1024, used))
+        tree, boxes, meta = self._tree, self._boxes, self._meta
+        start = 0
+        for step, size in enumerate(sizes):
+            stop = start + size
+            left = state["tree_left"][start:stop].numpy()
+            tree[kernels.LEFT, step, :size] = left
+            tree[kernels.DEPTH, step, :size] = state["tree_depth"][start:stop].numpy()
+            tree[kernels.INDEX, step, :size] = state["tree_index"][start:stop].numpy()
+            low = state["tree_box_low"][start:stop].double().numpy()
+            high = state["tree_box_high"][start:stop].double().numpy()
+            boxes[kernels.LOW, step, :size], boxes[kernels.HIGH, step, :size] = low, high
+            boxes[kernels.CENTER, step, :size] = (low + high) / 2
+            internal = np.flatnonzero(left >= 0)
+            tree[kernels.PARENT, step, left[internal]] = internal
+            tree[kernels.PARENT, step, left[internal] + 1] = internal
+            node = 0
+            while left[node] >= 0:
+                node = int(left[node])
+            meta[kernels.LEFTMOST, step] = node
+            meta[kernels.MAX_DEPTH, step] = int(tree[kernels.DEPTH, step, :size].max())
+            start = stop
+        meta[kernels.SIZE] = sizes
+        self._table = np.full((2, 1 << (4 * 2 * used + 16).bit_length()), -1, dtype=np.int64)
+        steps = np.repeat(np.arange(self.horizon, dtype=np.int64), counts)
+        entries = kernels.load_slots(
+            steps * self.num_cells + state["stats_cell"].numpy().astype(np.int64),
+            state["stats_node"].numpy().astype(np.int64),
+            state["stats_count"].numpy().astype(np.int64),
+            state["stats_mean"].numpy().astype(np.float64),
+            self._table,
+            self._slots,
+            self._mean,
+        )
+        self._counters[:] = (int(state["episodes"]), sum(sizes), used, entries, 0)
+        deepest = int(meta[kernels.MAX_DEPTH].max())
+        self._sizes = np.array(
+            [self.size_term(depth) for depth in range(max(_SIZE_TERMS, 2 * deepest + 2))]
+        )
+        if self.generator is not None and "generator_state" in state:
+            self.generator.set_state(state["generator_state"])
+        self._invalidate()
+        self._root_key = (-1, -1)
