@@ -18,7 +18,7 @@ import torch
 
 from torchrl_lcbt import _kernels as kernels
 from torchrl_lcbt.cover_tree import CoverTrees
-from torchrl_lcbt.lcbt import LCBT
+from torchrl_lcbt.lcbt import _INTEGER_DTYPES, _ONE_QUERY, LCBT
 from torchrl_lcbt.statistics import SparseStatistics
 
 __all__ = ["CompiledLCBT"]
@@ -84,6 +84,8 @@ class CompiledLCBT(LCBT):
         self._sizes = np.array([self.size_term(depth) for depth in range(_SIZE_TERMS)])
         self._no_actions = np.empty((0, self.dim), dtype=np.float64)
         self._one_query = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
+        # Centres written by the select kernel in the action dtype (float32 and float64).
+        self._np_centers = self.representative == "center" and self._np_dtype is not None
 
     def _scratch(self, nodes: int) -> None:
         self._scratch_int = np.zeros((3, nodes), dtype=np.int64)
@@ -213,11 +215,26 @@ class CompiledLCBT(LCBT):
         if (
             type(step) is torch.Tensor
             and type(cell) is torch.Tensor
+            and step.shape == _ONE_QUERY
+            and cell.shape == _ONE_QUERY
+            and step.dtype in _INTEGER_DTYPES
+            and cell.dtype in _INTEGER_DTYPES
+        ):
+            # One query (a single env's step): two ints into the one-query buffers (``item`` costs a
+            # third of ``numpy``); out-of-range values raise the usual errors below.
+            steps, cells = self._one_query
+            steps[0], cells[0] = step.item(), cell.item()
+            nodes, actions = self._select_arrays(steps, cells, step, cell)
+            return torch.from_numpy(nodes), actions
+        if (
+            type(step) is torch.Tensor
+            and type(cell) is torch.Tensor
             and step.dtype == torch.int64
             and cell.dtype == torch.int64
             and step.ndim == 1
             and step.shape == cell.shape
-            and step.device.type == cell.device.type == "cpu"
+            and step.is_cpu
+            and cell.is_cpu
         ):
             steps, cells = step.numpy(), cell.numpy()
         else:
@@ -241,7 +258,7 @@ class CompiledLCBT(LCBT):
         """``(nodes, actions)`` of the queries (``step``, ``cell``: the caller's, for errors)."""
         queries = steps.shape[0]
         nodes = np.empty(queries, dtype=np.int64)
-        centers = self.representative == "center" and self._np_dtype is not None
+        centers = self._np_centers
         actions = np.empty((queries, self.dim), self._np_dtype) if centers else self._no_actions
         bad = kernels.select(
             steps,
