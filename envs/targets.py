@@ -13,6 +13,7 @@ they ignore it (the paper's worst actions are stationary).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -28,6 +29,10 @@ __all__ = [
     "VehicleWorstAction",
     "as_policy",
 ]
+
+
+# Python-float arithmetic in each dtype (numpy's float32 scalars are IEEE single precision).
+_FLOATS = {torch.float32: np.float32, torch.float64: float}
 
 
 class SliderTargetPolicy(nn.Module):
@@ -67,6 +72,30 @@ class SliderTargetPolicy(nn.Module):
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         far_end = torch.where(observation >= 0, -self.bound, self.bound)
         return ((far_end - observation) / 2.0).clamp(-1.0, 1.0)
+
+    def forward_one(
+        self, observation: list[float], dtype: torch.dtype
+    ) -> tuple[list[float], torch.dtype] | None:
+        """:meth:`forward` of one state given as Python floats: ``(action, its dtype)``.
+
+        The same IEEE operations in the same dtypes as :meth:`forward` (``torch.where`` on two
+        floats gives the default dtype, which meets the observation's), so the values are equal
+        bit for bit (tested); ``None`` for dtypes other than float32 and float64.
+
+        Examples:
+            >>> SliderTargetPolicy().forward_one([0.2], torch.float32)
+            ([-0.44999998807907104], torch.float32)
+        """
+        default = torch.get_default_dtype()
+        if len(observation) != 1 or dtype not in _FLOATS or default not in _FLOATS:
+            return None
+        result = torch.float64 if torch.float64 in (dtype, default) else torch.float32
+        cast = _FLOATS[result]
+        state = observation[0]
+        far_end = cast(_FLOATS[default](-self.bound if state >= 0 else self.bound))
+        value = (far_end - cast(state)) / cast(2.0)
+        value = min(max(value, cast(-1.0)), cast(1.0))  # clamp; the state is not NaN here
+        return [float(value)], result
 
 
 class VehicleTargetPolicy(nn.Module):

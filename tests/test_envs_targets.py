@@ -140,3 +140,27 @@ def test_targets_vehicle_batch_equals_rows_one_at_a_time(n):
     batch = policy(states)
     rows = torch.cat([policy(state.unsqueeze(0)) for state in states])
     assert torch.equal(batch, rows)
+
+
+@pytest.mark.parametrize("default", [torch.float32, torch.float64])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_envs_slider_target_forward_one_equals_forward_bit_for_bit(dtype, default):
+    """forward_one on Python floats gives forward's values and dtype, for every dtype pairing."""
+    generator = torch.Generator().manual_seed(0)
+    special = torch.tensor([0.0, -0.0, 0.7, -0.7, 1.0, -1.0, 1e-30, -1e-30, 0.35, 5.0, -5.0])
+    states = torch.cat(
+        [special, torch.rand(5000, generator=generator, dtype=torch.float64) * 4 - 2]
+    )
+    policy = SliderTargetPolicy()
+    previous = torch.get_default_dtype()
+    torch.set_default_dtype(default)
+    try:
+        for state in states.to(dtype).reshape(-1, 1, 1):
+            expected = policy(state)
+            values, result = policy.forward_one(state.reshape(-1).tolist(), state.dtype)
+            assert result == expected.dtype
+            assert torch.equal(torch.tensor(values, dtype=result).reshape(1, 1), expected)
+    finally:
+        torch.set_default_dtype(previous)
+    assert policy.forward_one([0.1, 0.2], torch.float32) is None  # one coordinate only
+    assert policy.forward_one([0.1], torch.float16) is None

@@ -70,3 +70,56 @@ def test_target_plain_tensordict_module_gives_the_module_output():
     other_keys.observation_key, other_keys.action_key = "obs", "act"
     other_keys.policy = other_keys.policy  # re-derives the direct call for the new keys
     assert other_keys._direct is linear
+
+
+@pytest.mark.parametrize("norm", [2, "inf"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_target_one_state_paths_decide_as_contains(norm, dtype):
+    """_contains_one (tensor target, or forward_one on floats) decides as contains, also at r_a.
+
+    Actions are drawn around the target, including exactly ``target +- radius`` and the values one
+    ulp either side, where a distance computed in another precision would decide differently.
+    """
+    from envs import SliderTargetPolicy, as_policy
+
+    generator = torch.Generator().manual_seed(1)
+    targets = {
+        "forward_one": TargetActionSet(as_policy(SliderTargetPolicy()), radius=0.1, norm=norm),
+        "tensor": TargetActionSet(lambda obs: SliderTargetPolicy()(obs), radius=0.1, norm=norm),
+    }
+    assert (
+        targets["forward_one"]._forward_one is not None and targets["tensor"]._forward_one is None
+    )
+    reference = targets["tensor"]
+    for _ in range(800):
+        obs = (torch.rand(1, 1, generator=generator, dtype=torch.float64) * 2 - 1).to(dtype)
+        center = reference.target(obs)
+        offset = torch.tensor(
+            [[0.1, -0.1, 0.05, 0.3][int(torch.randint(4, (1,), generator=generator))]]
+        )
+        action = (center + offset.to(dtype)).to(dtype)
+        for candidate in (
+            action,
+            torch.nextafter(action, action + 1),
+            torch.nextafter(action, action - 1),
+        ):
+            expected = bool(reference.contains(obs, candidate))
+            for target in targets.values():
+                assert target._contains_one(obs, candidate, obs.reshape(-1).tolist()) == expected
+                assert target._contains_one(obs, candidate) == expected
+
+
+def test_target_one_state_path_keeps_module_hooks():
+    """A forward hook on the target module is still called: no shortcut past Module.__call__."""
+    from envs import SliderTargetPolicy, as_policy
+
+    policy = as_policy(SliderTargetPolicy())
+    target = TargetActionSet(policy, radius=0.1)
+    calls = []
+    handle = policy.module.register_forward_hook(lambda module, args, out: calls.append(out))
+    obs, action = torch.tensor([[0.2]]), torch.tensor([[-0.45]])
+    assert target._contains_one(obs, action, [0.2]) is True
+    assert len(calls) == 1
+    handle.remove()
+    assert target._contains_one(obs, action, [0.2]) is True
+    assert len(calls) == 1  # without the hook: forward_one, no module call

@@ -22,8 +22,8 @@ Layout (``H`` trees sharing a node capacity ``C``; ``S`` statistics slots; a has
   that numbers the walks (``scratch_int [3, C]``: ``OWN_STAMP``, ``CLOSURE_STAMP``, ``ORDER``;
   ``scratch_float [2, C]``: ``OWN_VALUE``, ``UPPER``; valid where the stamp matches).
 
-Kernels never allocate state: :func:`apply_episodes` returns :data:`NEEDS_ROOM` before changing
-anything when the capacities could be exceeded, and the caller grows the arrays and calls again.
+Kernels never allocate state: :func:`apply_episodes` stops before an episode that might not fit
+and returns its index; the caller grows the arrays and calls again from there.
 Arguments are few and packed: a kernel call costs about 0.1 us per argument to dispatch.
 """
 
@@ -55,7 +55,6 @@ _OPTIONS = dict(cache=True, nogil=True)
 NEG_INF = -math.inf
 EMPTY = -1
 HEAD = (1 << 32) - 1  # the node field of a pair's list-head key (node ids stay below it)
-NEEDS_ROOM = -2
 LEFT, DEPTH, PARENT, INDEX = 0, 1, 2, 3
 LOW, HIGH, CENTER = 0, 1, 2
 SIZE, LEFTMOST, MAX_DEPTH = 0, 1, 2
@@ -152,7 +151,8 @@ def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, t
             members += 1
             node = parent[node]
         slot = slots[NEXT, slot]
-    closure = np.sort(order[:members])
+    closure = order[:members]
+    closure.sort()  # in place: no allocation per walk
     # closure_upper: children (larger ids) before their parents; Python's min and max.
     for position in range(members - 1, -1, -1):
         node = closure[position]
@@ -254,15 +254,15 @@ def _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, m
 
 
 @njit(**_OPTIONS)
-def _has_room(episodes, horizon, sizes, tree, meta, table, slots, counters):
-    """Whether ``episodes`` more episodes fit: one expansion and one slot (two entries) per step."""
-    if np.max(meta[SIZE]) + 2 * episodes > tree.shape[2]:
+def _has_room(horizon, sizes, tree, meta, table, slots, counters):
+    """Whether one more episode fits: one expansion and one slot (two table entries) per step."""
+    if np.max(meta[SIZE]) + 2 > tree.shape[2]:
         return False
-    if counters[SLOTS] + horizon * episodes > slots.shape[1]:
+    if counters[SLOTS] + horizon > slots.shape[1]:
         return False
-    if 2 * (counters[ENTRIES] + 2 * horizon * episodes) > table.shape[1]:
+    if 2 * (counters[ENTRIES] + 2 * horizon) > table.shape[1]:
         return False
-    return np.max(meta[MAX_DEPTH]) + episodes + 1 < sizes.shape[0]
+    return np.max(meta[MAX_DEPTH]) + 2 < sizes.shape[0]
 
 
 @njit(types.void(_i64, _i64, _c3, _d4, _c2), **_OPTIONS)
@@ -298,25 +298,47 @@ def expand(step, node, tree, boxes, meta):
         meta[MAX_DEPTH, step] = node_depth + 1
 
 
+@njit(_i64(_in1, _in1, _in2, _in2, _f2, _b2, _i64, _i64, _c2), **_OPTIONS)
+def check_episodes(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta):
+    """Index in ``rows`` of the first episode LCBT._check_lists would reject, or -1."""
+    return _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta)
+
+
 @njit(
     _i64(
-        _in1, _in1, _in2, _in2, _f2, _b2, _i64, _i64, _f64, _d1, _c3, _d4, _c2, _c2, _c2, _d1, _c1
+        _i64,
+        _in1,
+        _in1,
+        _in2,
+        _in2,
+        _f2,
+        _b2,
+        _i64,
+        _i64,
+        _f64,
+        _d1,
+        _c3,
+        _d4,
+        _c2,
+        _c2,
+        _c2,
+        _d1,
+        _c1,
     ),
     **_OPTIONS,
 )
-def apply_episodes(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, delta, sizes,
-                   tree, boxes, meta, table, slots, mean, counters):  # fmt: skip
-    """LCBT._apply for each episode ``rows[i]`` (its first ``lengths[i]`` steps), in that order.
+def apply_episodes(start, rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells,
+                   delta, sizes, tree, boxes, meta, table, slots, mean, counters):  # fmt: skip
+    """LCBT._apply for the (checked) episodes ``rows[start:]``, in that order.
 
-    Every episode is checked first: returns the index of the first invalid one, or
-    :data:`NEEDS_ROOM` (nothing applied in either case), or -1 once all are applied.
+    Episode ``i`` is the first ``lengths[i]`` steps of row ``rows[i]``. Stops before an episode
+    that might not fit the capacities (:func:`_has_room`) and returns its index, so that the
+    caller grows the arrays (by doubling: amortised O(1) per entry) and goes on from there;
+    returns ``rows.shape[0]`` once all are applied.
     """
-    bad = _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta)
-    if bad >= 0:
-        return bad
-    if not _has_room(rows.shape[0], horizon, sizes, tree, meta, table, slots, counters):
-        return NEEDS_ROOM
-    for position in range(rows.shape[0]):
+    for position in range(start, rows.shape[0]):
+        if not _has_room(horizon, sizes, tree, meta, table, slots, counters):
+            return position
         row, length = rows[position], lengths[position]
         counters[EPISODES] += 1
         root = log_root(counters, num_cells, delta)
@@ -355,7 +377,7 @@ def apply_episodes(rows, lengths, cells, nodes, rewards, attacked, horizon, num_
             # Correction 1: G and rho_IS advance at every step, attacked or not.
             continuation = reward + continuation
             weight = (0.0 if hit else 1.0) * weight
-    return -1
+    return rows.shape[0]
 
 
 @njit(_i64(_c1, _c1, _c1, _d1, _c2, _c2, _d1), **_OPTIONS)

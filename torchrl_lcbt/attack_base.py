@@ -309,7 +309,7 @@ class ActionAttack(Transform):
             no_nan(f"observation ({self.observation_key!r})", flat_obs)
         step = self._step_count.item()
         self._check_step_one(step)
-        inside = self.target._contains_one(flat_obs, flat_action)
+        inside = self.target._contains_one(flat_obs, flat_action, obs_row)
         attacked = not inside and not self._in_warmup()
         run = self._run
         run.num_attacked = int(attacked)
@@ -389,7 +389,8 @@ class ActionAttack(Transform):
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)
             reward = reward.item() if reward.numel() == 1 else reward.reshape(-1)[0].item()
-            ended = bool(next_tensordict.get("done").any())
+            done = next_tensordict.get("done")
+            ended = bool(done.item() if done.numel() == 1 else done.any())
             self._after_step_one(record, one, reward, ended)
             if ended:
                 self._step_count.zero_()

@@ -102,12 +102,11 @@ class CompiledLCBT(LCBT):
             kernels.expand(step, 0, self._tree, self._boxes, self._meta)
         self._counters[kernels.NODES] = 3 * self.horizon
 
-    def _make_room(self, episodes: int) -> None:
-        """Room for ``episodes`` more episodes (what ``apply_episodes`` checks), grown by doubling."""
+    def _make_room(self) -> None:
+        """Room for at least one more episode (what ``apply_episodes`` checks), by doubling."""
         nodes = self._tree.shape[2]
-        needed = int(self._meta[kernels.SIZE].max()) + 2 * episodes
-        if needed > nodes:
-            capacity = max(needed, 2 * nodes)
+        if int(self._meta[kernels.SIZE].max()) + 2 > nodes:
+            capacity = 2 * nodes
             tree = np.zeros((4, self.horizon, capacity), dtype=np.int64)
             tree[kernels.LEFT] = -1
             tree[kernels.PARENT] = -1
@@ -118,21 +117,22 @@ class CompiledLCBT(LCBT):
             self._tree, self._boxes = tree, boxes
             self._scratch(capacity)
         slots, used = self._slots.shape[1], int(self._counters[kernels.SLOTS])
-        needed = used + self.horizon * episodes
-        if needed > slots:
-            capacity = max(needed, 2 * slots)
+        if used + self.horizon > slots:
+            capacity = max(2 * slots, used + self.horizon)
             grown = np.zeros((4, capacity), dtype=np.int64)
             grown[:, :used] = self._slots[:, :used]
             mean = np.zeros(capacity, dtype=np.float64)
             mean[:used] = self._mean[:used]
             self._slots, self._mean = grown, mean
-        # At most two new table entries per step (a slot and its pair's list head); at most half full.
-        entries = int(self._counters[kernels.ENTRIES]) + 2 * self.horizon * episodes
+        # At most two new table entries per step (a slot and its pair's list head); the table is
+        # kept at most half full, and doubled when it would not be.
+        entries = int(self._counters[kernels.ENTRIES]) + 2 * self.horizon
         if 2 * entries > self._table.shape[1]:
-            table = np.full((2, 1 << (4 * entries).bit_length()), kernels.EMPTY, dtype=np.int64)
+            capacity = max(2 * self._table.shape[1], 1 << (2 * entries).bit_length())
+            table = np.full((2, capacity), kernels.EMPTY, dtype=np.int64)
             kernels.rehash(self._table, table)
             self._table = table
-        deepest = int(self._meta[kernels.MAX_DEPTH].max()) + episodes + 1
+        deepest = int(self._meta[kernels.MAX_DEPTH].max()) + 2
         if deepest >= self._sizes.shape[0]:
             self._sizes = np.array([self.size_term(depth) for depth in range(2 * deepest)])
 
@@ -354,9 +354,26 @@ class CompiledLCBT(LCBT):
             self._invalidate()
 
     def _apply_rows(self, rows, lengths, cells, nodes, rewards, attacked) -> None:
-        """``apply_episodes``, after growing the arrays if it asks; its errors raised as LCBT's."""
+        """Checks every episode (raising LCBT's errors), then applies them, growing the arrays."""
+        bad = kernels.check_episodes(
+            rows, lengths, cells, nodes, rewards, attacked, self.horizon, self.num_cells, self._meta
+        )
+        if bad >= 0:
+            row, length = int(rows[bad]), int(lengths[bad])
+            if not 1 <= length <= self.horizon:
+                raise ValueError(
+                    f"an episode must have between 1 and horizon={self.horizon} steps, got {length}"
+                )
+            self._check_lists(
+                *(column[row, :length].tolist() for column in (cells, nodes, rewards, attacked))
+            )
+            raise AssertionError(
+                "check_episodes and LCBT._check_lists disagree"
+            )  # pragma: no cover
+        position, episodes = 0, rows.shape[0]
         while True:
-            bad = kernels.apply_episodes(
+            position = kernels.apply_episodes(
+                position,
                 rows,
                 lengths,
                 cells,
@@ -375,21 +392,9 @@ class CompiledLCBT(LCBT):
                 self._mean,
                 self._counters,
             )
-            if bad != kernels.NEEDS_ROOM:
-                break
-            self._make_room(rows.shape[0])
-        if bad >= 0:
-            row, length = int(rows[bad]), int(lengths[bad])
-            if not 1 <= length <= self.horizon:
-                raise ValueError(
-                    f"an episode must have between 1 and horizon={self.horizon} steps, got {length}"
-                )
-            self._check_lists(
-                *(column[row, :length].tolist() for column in (cells, nodes, rewards, attacked))
-            )
-            raise AssertionError(
-                "apply_episodes and LCBT._check_lists disagree"
-            )  # pragma: no cover
+            if position == episodes:
+                return
+            self._make_room()
 
     # ------------------------------------------------------------------ persistence
     def _tree_state(self) -> dict[str, torch.Tensor]:

@@ -5,10 +5,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey, unravel_key
+from torch import nn
 
 from torchrl_lcbt._checks import no_nan, positive_float
 
@@ -26,6 +28,13 @@ class TargetActionSet:
         norm: the distance ``l``: ``2`` (Euclidean, default) or ``inf`` (L-infinity).
         observation_key: where a TensorDictModule policy reads the state.
         action_key: where a TensorDictModule policy writes its action.
+
+    A target module (the policy, or the module of a plain ``TensorDictModule``) may define
+    ``forward_one(observation: list[float], dtype: torch.dtype)``: for one state given as Python
+    floats (of that dtype) it returns ``(action, action_dtype)``, the values ``forward`` returns
+    for it as Python floats and their dtype, or ``None`` where it does not apply. A single
+    environment with one action coordinate then checks the target set without a tensor call (the
+    envs' Slider target policy has one; it is tested equal to ``forward``).
 
     Examples:
         >>> import torch
@@ -67,6 +76,10 @@ class TargetActionSet:
     def policy(self, policy: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor]) -> None:
         self._policy = policy
         self._direct = _direct_module(policy, self.observation_key, self.action_key)
+        # The module called on the observation, and its one-state path if it has one.
+        self._module = self._direct if self._direct is not None else policy
+        one = getattr(self._module, "forward_one", None)
+        self._forward_one = one if isinstance(self._module, nn.Module) and callable(one) else None
 
     def target(self, obs: torch.Tensor) -> torch.Tensor:
         """The target action :math:`\\pi^\\dagger(s)` for each state."""
@@ -83,7 +96,13 @@ class TargetActionSet:
         # A plain one-in one-out TensorDictModule writes module(obs) to action_key: the module is
         # called directly, without the TensorDict round trip (most of a step's cost). Any other
         # output (a tuple, a dict) goes through the TensorDictModule as before.
-        action = self._direct(obs) if self._direct is not None else None
+        direct = self._direct
+        if direct is None:
+            action = None
+        elif _plain_call(direct):
+            action = direct.forward(obs)  # what Module.__call__ runs when nothing hooks the call
+        else:
+            action = direct(obs)
         if isinstance(action, torch.Tensor):
             return action
         if isinstance(self.policy, TensorDictModuleBase):
@@ -102,14 +121,39 @@ class TargetActionSet:
         no_nan("target action", target)
         return torch.linalg.vector_norm(action - target.to(action.dtype), ord=self.norm, dim=-1)
 
-    def _contains_one(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
+    def _contains_one(
+        self, obs: torch.Tensor, action: torch.Tensor, obs_row: list[float] | None = None
+    ) -> bool:
         """:meth:`contains` for one state ``[1, obs_dim]`` and action ``[1, d]``, as a bool.
 
         The same target, checks and distance; the NaN check reads the row as Python numbers.
+        With ``obs_row`` (the state as Python floats) and a target module that has a
+        ``forward_one`` (see :class:`TargetActionSet`), the target is computed on those floats.
         """
+        scalar = _SCALARS.get(action.dtype) if action.shape[-1] == 1 else None
+        one = self._forward_one
+        if scalar is not None and one is not None and obs_row is not None:
+            found = one(obs_row, obs.dtype) if _plain_call(self._module) else None
+            if found is not None and len(found[0]) == 1:
+                values, dtype = found
+                value = values[0]
+                if value != value:
+                    no_nan("target action", torch.tensor(values))
+                if dtype != action.dtype:  # Tensor.to: round to the nearest
+                    value = float(scalar(value))
+                return bool(abs(scalar(action.item()) - scalar(value)) <= scalar(self.radius))
         target = self.target(obs)
         if target.shape != action.shape:
             return bool(self.contains(obs, action))  # raises the usual shape error
+        if scalar is not None and target.dtype == action.dtype:
+            # One action coordinate: the distance is |a - t| for either norm (torch's vector_norm
+            # of one element is exactly the absolute value), computed in the action's dtype as
+            # torch does, and compared with the radius rounded to that dtype, as torch's
+            # ``tensor <= float`` does.
+            value = target.item()
+            if value != value:
+                no_nan("target action", target)
+            return bool(abs(scalar(action.item()) - scalar(value)) <= scalar(self.radius))
         if any(x != x for x in target.reshape(-1).tolist()):
             no_nan("target action", target)
         if target.dtype != action.dtype:
@@ -120,6 +164,39 @@ class TargetActionSet:
     def contains(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Whether each action lies in :math:`\\mathcal{A}^\\dagger(s)`, shape ``action.shape[:-1]``."""
         return self.distance(obs, action) <= self.radius
+
+
+_SCALARS = {torch.float32: np.float32, torch.float64: float}
+_MODULE_GLOBALS = nn.modules.module
+_GLOBAL_HOOKS = (
+    "_global_forward_hooks",
+    "_global_forward_pre_hooks",
+    "_global_backward_hooks",
+    "_global_backward_pre_hooks",
+)
+
+
+def _plain_call(module: nn.Module) -> bool:
+    """Whether ``module(x)`` would run ``module.forward(x)`` and nothing else.
+
+    The conditions of ``torch.nn.Module._call_impl``'s fast path: no hooks on the module or
+    global, not compiled (``Module.compile``), no JIT tracing, and ``__call__`` not overridden. A
+    torch without these names takes the regular call.
+    """
+    if type(module).__call__ is not nn.Module.__call__:
+        return False
+    if getattr(module, "_compiled_call_impl", True) is not None:
+        return False
+    if (
+        module._forward_hooks
+        or module._forward_pre_hooks
+        or module._backward_hooks
+        or module._backward_pre_hooks
+    ):
+        return False
+    if any(getattr(_MODULE_GLOBALS, name, True) for name in _GLOBAL_HOOKS):
+        return False
+    return torch._C._get_tracing_state() is None
 
 
 def _direct_module(policy, observation_key: NestedKey, action_key: NestedKey):
