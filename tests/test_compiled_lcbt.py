@@ -33,6 +33,16 @@ def random_episode(generator, lcbt, num_cells, levels=3):
     return length, cells, attacked, rewards
 
 
+def play(stream, reference, others=(), episodes=30, num_cells=7):
+    """Random episodes: ``reference`` selects the nodes, it and ``others`` apply each; yields cells."""
+    for _ in range(episodes):
+        length, cells, attacked, rewards = random_episode(stream, reference, num_cells)
+        node, _ = reference.select(torch.arange(length), cells)
+        for lcbt in (reference, *others):
+            lcbt.update_episode(cells, node, rewards, attacked)
+        yield cells
+
+
 def assert_same_state(expected: LCBT, got: LCBT) -> None:
     first, second = expected.state_dict(), got.state_dict()
     assert first.keys() == second.keys()
@@ -130,12 +140,7 @@ def test_compiled_lcbt_long_stream_matches_the_python_engine(representative):
 def test_compiled_lcbt_views_and_bounds_follow_the_arrays():
     """trees, statistics, bounds and node_index read after updates equal the Python engine's."""
     python, compiled = pair()
-    stream = torch.Generator().manual_seed(1)
-    for _ in range(50):
-        length, cells, attacked, rewards = random_episode(stream, python, 7)
-        node, _ = python.select(torch.arange(length), cells)
-        python.update_episode(cells, node, rewards, attacked)
-        compiled.update_episode(cells, node, rewards, attacked)
+    for cells in play(torch.Generator().manual_seed(1), python, [compiled], episodes=50):
         for step in range(python.horizon):
             assert torch.equal(python.node_index(step), compiled.node_index(step))
             assert python.trees.structure(step) == compiled.trees.structure(step)
@@ -155,10 +160,8 @@ def test_compiled_lcbt_state_moves_between_engines_and_survives_pickling():
     """A Python state loaded into the compiled engine (and back, and pickled) continues identically."""
     python, compiled = pair()
     stream = torch.Generator().manual_seed(2)
-    for _ in range(30):
-        length, cells, attacked, rewards = random_episode(stream, python, 7)
-        node, _ = python.select(torch.arange(length), cells)
-        python.update_episode(cells, node, rewards, attacked)
+    for _ in play(stream, python):
+        pass
     compiled.load_state_dict(python.state_dict())
     assert_same_state(python, compiled)
     copies = [pickle.loads(pickle.dumps(compiled)), copy.deepcopy(compiled)]

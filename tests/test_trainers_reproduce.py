@@ -117,11 +117,13 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     specs = {s.name: s for s in GRIDS["explore"]()}
     assert set(specs) == {
         "vehicle2d-td3-oracle-time-hterm-slownoise-s0",
+        "vehicle2d-td3-oracle-time-hterm-slownoise-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-s1",
         "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s0",
+        "vehicle5d-td3-oracle-time-hterm-slownoise-s1",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",

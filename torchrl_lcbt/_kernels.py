@@ -51,6 +51,8 @@ _d1 = types.Array(types.float64, 1, "C")
 _d2 = types.Array(types.float64, 2, "C")
 _d4 = types.Array(types.float64, 4, "C")
 _OPTIONS = dict(cache=True, nogil=True)
+# sizes, tree, boxes, meta, table, slots, mean: the state every entry point reads.
+_STATE = (_d1, _c3, _d4, _c2, _c2, _c2, _d1)
 
 NEG_INF = -math.inf
 EMPTY = -1
@@ -186,13 +188,7 @@ def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, t
             _i64,
             _f64,
             _f64,
-            _d1,
-            _c3,
-            _d4,
-            _c2,
-            _c2,
-            _c2,
-            _d1,
+            *_STATE,
             _c2,
             _d2,
             _c1,
@@ -304,29 +300,7 @@ def check_episodes(rows, lengths, cells, nodes, rewards, attacked, horizon, num_
     return _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, meta)
 
 
-@njit(
-    _i64(
-        _i64,
-        _in1,
-        _in1,
-        _in2,
-        _in2,
-        _f2,
-        _b2,
-        _i64,
-        _i64,
-        _f64,
-        _d1,
-        _c3,
-        _d4,
-        _c2,
-        _c2,
-        _c2,
-        _d1,
-        _c1,
-    ),
-    **_OPTIONS,
-)
+@njit(_i64(_i64, _in1, _in1, _in2, _in2, _f2, _b2, _i64, _i64, _f64, *_STATE, _c1), **_OPTIONS)
 def apply_episodes(start, rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells,
                    delta, sizes, tree, boxes, meta, table, slots, mean, counters):  # fmt: skip
     """LCBT._apply for the (checked) episodes ``rows[start:]``, in that order.

@@ -18,7 +18,7 @@ import torch
 
 from torchrl_lcbt import _kernels as kernels
 from torchrl_lcbt.cover_tree import CoverTrees
-from torchrl_lcbt.lcbt import _INTEGER_DTYPES, _ONE_QUERY, LCBT
+from torchrl_lcbt.lcbt import LCBT, _one_query
 from torchrl_lcbt.statistics import SparseStatistics
 
 __all__ = ["CompiledLCBT"]
@@ -86,6 +86,18 @@ class CompiledLCBT(LCBT):
         self._one_query = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
         # Centres written by the select kernel in the action dtype (float32 and float64).
         self._np_centers = self.representative == "center" and self._np_dtype is not None
+
+    def _state(self) -> tuple[np.ndarray, ...]:
+        """The arrays every kernel entry point reads, in their order (:data:`_kernels._STATE`)."""
+        return (
+            self._sizes,
+            self._tree,
+            self._boxes,
+            self._meta,
+            self._table,
+            self._slots,
+            self._mean,
+        )
 
     def _scratch(self, nodes: int) -> None:
         self._scratch_int = np.zeros((3, nodes), dtype=np.int64)
@@ -212,14 +224,7 @@ class CompiledLCBT(LCBT):
     # ------------------------------------------------------------------ select
     def select(self, step: torch.Tensor, cell: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Selects the worst node for each ``(step, cell)`` pair (as :meth:`LCBT.select`)."""
-        if (
-            type(step) is torch.Tensor
-            and type(cell) is torch.Tensor
-            and step.shape == _ONE_QUERY
-            and cell.shape == _ONE_QUERY
-            and step.dtype in _INTEGER_DTYPES
-            and cell.dtype in _INTEGER_DTYPES
-        ):
+        if _one_query(step, cell):
             # One query (a single env's step): two ints into the one-query buffers (``item`` costs a
             # third of ``numpy``); out-of-range values raise the usual errors below.
             steps, cells = self._one_query
@@ -269,13 +274,7 @@ class CompiledLCBT(LCBT):
             self.num_cells,
             self.delta,
             self._state_term,
-            self._sizes,
-            self._tree,
-            self._boxes,
-            self._meta,
-            self._table,
-            self._slots,
-            self._mean,
+            *self._state(),
             self._scratch_int,
             self._scratch_float,
             self._counters,
@@ -383,13 +382,7 @@ class CompiledLCBT(LCBT):
                 self.horizon,
                 self.num_cells,
                 self.delta,
-                self._sizes,
-                self._tree,
-                self._boxes,
-                self._meta,
-                self._table,
-                self._slots,
-                self._mean,
+                *self._state(),
                 self._counters,
             )
             if position == episodes:

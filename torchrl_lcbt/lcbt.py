@@ -449,14 +449,7 @@ class LCBT:
             ``(node, action)``: node ids ``[B]`` (in their tree's id order) and the nodes'
             representative actions ``[B, d]`` (dtype of ``low``).
         """
-        if (
-            type(step) is torch.Tensor
-            and type(cell) is torch.Tensor
-            and step.shape == _ONE_QUERY
-            and cell.shape == _ONE_QUERY
-            and step.dtype in _INTEGER_DTYPES
-            and cell.dtype in _INTEGER_DTYPES
-        ):
+        if _one_query(step, cell):
             # One query (a single env's step): the checks of _check_long, on two ints. Anything out
             # of range goes through the general path below, which raises the usual errors.
             t, m = step.item(), cell.item()
@@ -888,6 +881,18 @@ def _resolve_engine(args: tuple, kwargs: dict) -> str:
     except (IndexError, TypeError, ValueError):
         return "python"
     return "compiled" if 0 < pairs <= _COMPILED_PAIRS and numba_available() else "python"
+
+
+def _one_query(step, cell) -> bool:
+    """Whether ``select(step, cell)`` is one query: two integer tensors of shape ``[1]``."""
+    return (
+        type(step) is torch.Tensor
+        and type(cell) is torch.Tensor
+        and step.shape == _ONE_QUERY
+        and cell.shape == _ONE_QUERY
+        and step.dtype in _INTEGER_DTYPES
+        and cell.dtype in _INTEGER_DTYPES
+    )
 
 
 def numba_available() -> bool:

@@ -162,11 +162,13 @@ def _explore() -> list[RunSpec]:
     """One run per tested change on a failed cell, at its table's budget (not part of a table)."""
     picks = (  # env, algo, attack, variant, seed
         ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 0),
+        ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 1),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 1),
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
+        ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
