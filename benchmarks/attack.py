@@ -375,7 +375,6 @@ def main() -> None:
         batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
         for name in ("env1", "env3")
         for n in (16, 256, 4096)
-        if not (quick and n == 4096)
     ]
 
     log("4. memory of the attack state, Env 3")
@@ -389,7 +388,7 @@ def main() -> None:
     log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
     results["collection"] = [
         collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3)
-        for n in ((1, 256) if quick else (1, 256, 4096))
+        for n in (1, 256, 4096)
     ]
 
     if not args.skip_ddpg:
