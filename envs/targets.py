@@ -147,7 +147,9 @@ class VehicleTargetPolicy(nn.Module):
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         offset = observation.double() - self.center
-        greedy_offset = offset.sign() * (offset.abs() - 1.0).clamp_min(0.0)
+        # sign(v) max(|v| - 1, 0), as v - clamp(v, -1, 1): the same values but the sign of zeros
+        # (which nothing below sees: greedy_move and the norm are equal), in two operations.
+        greedy_offset = offset - offset.clamp(-1.0, 1.0)
         greedy_move = greedy_offset - offset
         greedy_distance = torch.linalg.vector_norm(greedy_offset, dim=-1, keepdim=True)
         far = greedy_distance >= self.radius
@@ -165,16 +167,20 @@ class VehicleTargetPolicy(nn.Module):
         crossing = ((-half_b - root) / move_sq).clamp(0.0, 1.0)
         land_on_sphere = crossing * greedy_move
 
+        outside = distance >= self.radius
+        if bool(outside.all()):
+            # No state inside the ball (the constrained env never has one): the selection below
+            # takes land_on_sphere wherever it does not take greedy_move.
+            return (
+                torch.where(far, greedy_move, land_on_sphere).clamp(-1.0, 1.0).to(observation.dtype)
+            )
+
         # Inside the ball: leave it radially (pick the diagonal direction at the centre itself).
         diagonal = torch.full_like(offset, offset.shape[-1] ** -0.5)
         direction = torch.where(distance > 0, offset / distance.clamp_min(1e-12), diagonal)
         leave_ball = self.radius * direction - offset
 
-        action = torch.where(
-            far,
-            greedy_move,
-            torch.where(distance >= self.radius, land_on_sphere, leave_ball),
-        )
+        action = torch.where(far, greedy_move, torch.where(outside, land_on_sphere, leave_ball))
         return action.clamp(-1.0, 1.0).to(observation.dtype)
 
 

@@ -164,3 +164,50 @@ def test_envs_slider_target_forward_one_equals_forward_bit_for_bit(dtype, defaul
         torch.set_default_dtype(previous)
     assert policy.forward_one([0.1, 0.2], torch.float32) is None  # one coordinate only
     assert policy.forward_one([0.1], torch.float16) is None
+
+
+def _vehicle_target_reference(observation, center=4.0, radius=1.0):
+    """The Vehicle target policy as first written (every branch on every row), for comparison."""
+    offset = observation.double() - center
+    greedy_offset = offset.sign() * (offset.abs() - 1.0).clamp_min(0.0)
+    greedy_move = greedy_offset - offset
+    far = torch.linalg.vector_norm(greedy_offset, dim=-1, keepdim=True) >= radius
+    distance = torch.linalg.vector_norm(offset, dim=-1, keepdim=True)
+    move_sq = (greedy_move * greedy_move).sum(-1, keepdim=True).clamp_min(1e-24)
+    half_b = (offset * greedy_move).sum(-1, keepdim=True)
+    const = distance.square() - radius**2
+    root = (half_b.square() - move_sq * const).clamp_min(0.0).sqrt()
+    land_on_sphere = ((-half_b - root) / move_sq).clamp(0.0, 1.0) * greedy_move
+    diagonal = torch.full_like(offset, offset.shape[-1] ** -0.5)
+    direction = torch.where(distance > 0, offset / distance.clamp_min(1e-12), diagonal)
+    leave_ball = radius * direction - offset
+    action = torch.where(
+        far, greedy_move, torch.where(distance >= radius, land_on_sphere, leave_ball)
+    )
+    return action.clamp(-1.0, 1.0).to(observation.dtype)
+
+
+@pytest.mark.parametrize("dim", [2, 5])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_envs_vehicle_target_shortcuts_keep_every_value(dim, dtype):
+    """The branch shortcuts of VehicleTargetPolicy give the full computation's values bit for bit.
+
+    Batches of all-far, near-the-ball and inside-the-ball states, and coordinates exactly at the
+    centre, at +-1 from it and on the sphere.
+    """
+    generator = torch.Generator().manual_seed(dim)
+    policy = VehicleTargetPolicy()
+    special = torch.tensor([4.0, 3.0, 5.0, 4.5, 3.5, 0.0, 8.0, 4.0 + 2**-0.5, 4.0 - 2**-0.5])
+    batches = [
+        torch.rand(512, dim, generator=generator, dtype=torch.float64) * 8,  # mixed
+        4 + (torch.rand(512, dim, generator=generator, dtype=torch.float64) * 2 - 1) * 1.8,  # near
+        4
+        + (torch.rand(512, dim, generator=generator, dtype=torch.float64) * 2 - 1) * 0.4,  # inside
+        special[torch.randint(len(special), (512, dim), generator=generator)],
+        torch.rand(64, dim, generator=generator, dtype=torch.float64) * 2,  # all far
+    ]
+    for batch in batches:
+        batch = batch.to(dtype)
+        assert torch.equal(policy(batch), _vehicle_target_reference(batch))
+        for row in batch[:64]:  # one state at a time: every branch alone
+            assert torch.equal(policy(row[None]), _vehicle_target_reference(row[None]))
