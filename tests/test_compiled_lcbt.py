@@ -61,6 +61,18 @@ def test_compiled_lcbt_is_the_default_engine_where_it_applies():
     assert isinstance(LCBT([-1.0], [1.0], horizon=2, num_cells=3), LCBT)
 
 
+def test_compiled_lcbt_without_numba_auto_falls_back_and_compiled_says_what_to_install(
+    monkeypatch,
+):
+    """Without numba, auto builds the Python engine and engine='compiled' names the missing extra."""
+    import torchrl_lcbt.lcbt as lcbt_module
+
+    monkeypatch.setattr(lcbt_module, "numba_available", lambda: False)
+    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3)) is LCBT
+    with pytest.raises(ImportError, match=r"needs numba \(pip install 'torchrl-lcbt\[fast\]'\)"):
+        LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="compiled")
+
+
 def test_compiled_lcbt_rejects_what_it_cannot_do():
     """An unknown engine and engine='compiled' with counts='node' are rejected by name."""
     with pytest.raises(ValueError, match="engine must be one of"):

@@ -56,6 +56,8 @@ _STATE = (_d1, _c3, _d4, _c2, _c2, _c2, _d1)
 
 NEG_INF = -math.inf
 EMPTY = -1
+# Depths for which nu1 * rho**D is tabulated up front (``sizes``; grown when a tree gets near).
+SIZE_TERMS = 256
 HEAD = (1 << 32) - 1  # the node field of a pair's list-head key (node ids stay below it)
 LEFT, DEPTH, PARENT, INDEX = 0, 1, 2, 3
 LOW, HIGH, CENTER = 0, 1, 2

@@ -17,14 +17,13 @@ import numpy as np
 import torch
 
 from torchrl_lcbt import _kernels as kernels
+from torchrl_lcbt import compiled_state
 from torchrl_lcbt.cover_tree import CoverTrees
 from torchrl_lcbt.lcbt import LCBT, _one_query
 from torchrl_lcbt.statistics import SparseStatistics
 
 __all__ = ["CompiledLCBT"]
 
-# Depths for which nu1 * rho**D is tabulated up front (grown when a tree gets near).
-_SIZE_TERMS = 256
 _FIRST_ROW = np.zeros(1, dtype=np.int64)
 
 
@@ -51,9 +50,8 @@ class CompiledLCBT(LCBT):
 
     def __init__(self, *args, **kwargs) -> None:
         # Before LCBT.__init__: it sets ``_episodes``, ``trees`` and ``statistics`` (properties here).
-        self._counters = np.zeros(
-            5, dtype=np.int64
-        )  # see _kernels: k, nodes, slots, entries, stamp
+        # k, node count, slots, table entries, walk stamp (see _kernels).
+        self._counters = np.zeros(5, dtype=np.int64)
         self._version = 0
         self._views: dict[str, tuple[int, object]] = {}
         counts = kwargs.get("counts", "cell")  # keyword-only in LCBT
@@ -81,7 +79,7 @@ class CompiledLCBT(LCBT):
         self._mean = np.zeros(slots, dtype=np.float64)
         self._table = np.full((2, 4 * slots), kernels.EMPTY, dtype=np.int64)
         self._scratch(nodes)
-        self._sizes = np.array([self.size_term(depth) for depth in range(_SIZE_TERMS)])
+        self._sizes = np.array([self.size_term(depth) for depth in range(kernels.SIZE_TERMS)])
         self._no_actions = np.empty((0, self.dim), dtype=np.float64)
         self._one_query = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
         # Centres written by the select kernel in the action dtype (float32 and float64).
@@ -391,36 +389,10 @@ class CompiledLCBT(LCBT):
 
     # ------------------------------------------------------------------ persistence
     def _tree_state(self) -> dict[str, torch.Tensor]:
-        sizes = self._meta[kernels.SIZE].tolist()
-
-        def column(array: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(
-                np.concatenate([array[step, :size] for step, size in enumerate(sizes)])
-            )
-
-        return {
-            "tree_sizes": torch.tensor(sizes, dtype=torch.long),
-            "tree_depth": column(self._tree[kernels.DEPTH]),
-            "tree_index": column(self._tree[kernels.INDEX]),
-            "tree_left": column(self._tree[kernels.LEFT]),
-            "tree_box_low": column(self._boxes[kernels.LOW]),
-            "tree_box_high": column(self._boxes[kernels.HIGH]),
-        }
+        return compiled_state.tree_state(self)
 
     def _statistics_state(self) -> dict[str, torch.Tensor]:
-        used = int(self._counters[kernels.SLOTS])
-        slots = self._slots[:, :used]
-        pair = slots[kernels.PAIR]
-        step = pair // self.num_cells
-        # Per tree, in insertion (slot) order, as SparseStatistics stores them.
-        order = np.argsort(step, kind="stable")
-        return {
-            "stats_sizes": torch.from_numpy(np.bincount(step, minlength=self.horizon)),
-            "stats_cell": torch.from_numpy((pair % self.num_cells)[order]),
-            "stats_node": torch.from_numpy(slots[kernels.NODE][order]),
-            "stats_count": torch.from_numpy(slots[kernels.COUNT][order]),
-            "stats_mean": torch.from_numpy(self._mean[:used][order]),
-        }
+        return compiled_state.statistics_state(self)
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         """The whole state as tensors: the keys and values of the Python engine's."""
@@ -436,57 +408,7 @@ class CompiledLCBT(LCBT):
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
         self._check_state(state)
-        sizes = state["tree_sizes"].tolist()
-        if len(sizes) != self.horizon:
-            raise ValueError(
-                f"state_dict holds {len(sizes)} trees, expected horizon={self.horizon} trees"
-            )
-        counts = state["stats_sizes"].tolist()
-        if len(counts) != self.horizon:
-            raise ValueError(
-                f"state_dict holds statistics for {len(counts)} steps, expected "
-                f"horizon={self.horizon}"
-            )
-        used = sum(counts)
-        self._allocate(nodes=max(64, max(sizes)), slots=max(1024, used))
-        tree, boxes, meta = self._tree, self._boxes, self._meta
-        start = 0
-        for step, size in enumerate(sizes):
-            stop = start + size
-            left = state["tree_left"][start:stop].numpy()
-            tree[kernels.LEFT, step, :size] = left
-            tree[kernels.DEPTH, step, :size] = state["tree_depth"][start:stop].numpy()
-            tree[kernels.INDEX, step, :size] = state["tree_index"][start:stop].numpy()
-            low = state["tree_box_low"][start:stop].double().numpy()
-            high = state["tree_box_high"][start:stop].double().numpy()
-            boxes[kernels.LOW, step, :size], boxes[kernels.HIGH, step, :size] = low, high
-            boxes[kernels.CENTER, step, :size] = (low + high) / 2
-            internal = np.flatnonzero(left >= 0)
-            tree[kernels.PARENT, step, left[internal]] = internal
-            tree[kernels.PARENT, step, left[internal] + 1] = internal
-            node = 0
-            while left[node] >= 0:
-                node = int(left[node])
-            meta[kernels.LEFTMOST, step] = node
-            meta[kernels.MAX_DEPTH, step] = int(tree[kernels.DEPTH, step, :size].max())
-            start = stop
-        meta[kernels.SIZE] = sizes
-        self._table = np.full((2, 1 << (4 * 2 * used + 16).bit_length()), -1, dtype=np.int64)
-        steps = np.repeat(np.arange(self.horizon, dtype=np.int64), counts)
-        entries = kernels.load_slots(
-            steps * self.num_cells + state["stats_cell"].numpy().astype(np.int64),
-            state["stats_node"].numpy().astype(np.int64),
-            state["stats_count"].numpy().astype(np.int64),
-            state["stats_mean"].numpy().astype(np.float64),
-            self._table,
-            self._slots,
-            self._mean,
-        )
-        self._counters[:] = (int(state["episodes"]), sum(sizes), used, entries, 0)
-        deepest = int(meta[kernels.MAX_DEPTH].max())
-        self._sizes = np.array(
-            [self.size_term(depth) for depth in range(max(_SIZE_TERMS, 2 * deepest + 2))]
-        )
+        compiled_state.load_arrays(self, state)
         if self.generator is not None and "generator_state" in state:
             self.generator.set_state(state["generator_state"])
         self._invalidate()
