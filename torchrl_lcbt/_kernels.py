@@ -12,11 +12,11 @@ Layout (``H`` trees sharing a node capacity ``C``; ``S`` statistics slots; a has
   ``DEPTH``, ``PARENT``, ``INDEX`` (the ``I`` of ``(D, I)``); ``boxes [3, H, C, d]`` float64: ``LOW``,
   ``HIGH``, ``CENTER``; ``meta [3, H]`` int64: ``SIZE``, ``LEFTMOST`` (the leaf reached by always
   going left), ``MAX_DEPTH``.
-- ``slots [4, S]`` int64, one slot per visited ``(step, cell, node)``: ``NEXT`` (the pair's next slot,
-  -1 at the end), ``NODE``, ``PAIR`` (``step * M + cell``), ``COUNT`` (``T``); ``mean [S]`` float64
-  (``Q_hat``).
-- ``table [2, 2^p]`` int64: keys and values of an open-addressing hash table (linear probing, at most
-  half full) from ``(pair << 32) | node`` to the slot, and from ``(pair << 32) | HEAD`` to the first
+- ``slots [S, 4]`` int64, one row per visited ``(step, cell, node)`` (a row shares a cache line):
+  ``NEXT`` (the pair's next slot, -1 at the end), ``NODE``, ``PAIR`` (``step * M + cell``), ``COUNT``
+  (``T``); ``mean [S]`` float64 (``Q_hat``).
+- ``table [2^p, 2]`` int64: the (key, value) rows of an open-addressing hash table (linear probing,
+  at most half full) from ``(pair << 32) | node`` to the slot, and from ``(pair << 32) | HEAD`` to the first
   slot of the pair's list, so that memory follows the visited pairs, not ``H * M``.
 - ``counters [5]`` int64: ``k``, the total node count, slots used, table entries used, and the stamp
   that numbers the walks (``scratch_int [3, C]``: ``OWN_STAMP``, ``CLOSURE_STAMP``, ``ORDER``;
@@ -81,11 +81,10 @@ def _hash(key, mask):
 @njit(**_OPTIONS)
 def _probe(table, key):
     """The position holding ``key``, or the empty position where it would go."""
-    keys = table[0]
-    mask = keys.shape[0] - 1
+    mask = table.shape[0] - 1
     position = _hash(key, mask)
     while True:
-        found = keys[position]
+        found = table[position, 0]
         if found == key or found == EMPTY:
             return position
         position = (position + 1) & mask
@@ -95,25 +94,25 @@ def _probe(table, key):
 def find(table, key):
     """The value stored under ``key``, or -1."""
     position = _probe(table, key)
-    return table[1, position] if table[0, position] == key else -1
+    return table[position, 1] if table[position, 0] == key else -1
 
 
 @njit(**_OPTIONS)
 def store(table, key, value):
     """Sets ``key -> value``; returns 1 if the key is new, else 0."""
     position = _probe(table, key)
-    new = 1 if table[0, position] == EMPTY else 0
-    table[0, position] = key
-    table[1, position] = value
+    new = 1 if table[position, 0] == EMPTY else 0
+    table[position, 0] = key
+    table[position, 1] = value
     return new
 
 
 @njit(types.void(_c2, _c2), **_OPTIONS)
 def rehash(old, table):
     """Inserts every entry of ``old`` into the (empty, larger) ``table``."""
-    for position in range(old.shape[1]):
-        if old[0, position] != EMPTY:
-            store(table, old[0, position], old[1, position])
+    for position in range(old.shape[0]):
+        if old[position, 0] != EMPTY:
+            store(table, old[position, 0], old[position, 1])
 
 
 @njit(**_OPTIONS)
@@ -140,8 +139,8 @@ def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, t
     own_value, upper = scratch_float[OWN_VALUE], scratch_float[UPPER]
     members = 0
     while slot >= 0:
-        node = slots[NODE, slot]
-        visits = slots[COUNT, slot]
+        node = slots[slot, NODE]
+        visits = slots[slot, COUNT]
         if visits > 0:
             # LCBT._lower: Q_hat - (H - t) u / sqrt(2T) - L_s d_s - nu1 rho^D, in that order.
             value = mean[slot] - scale / math.sqrt(2.0 * visits) - state_term - sizes[depth[node]]
@@ -154,7 +153,7 @@ def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, t
             order[members] = node
             members += 1
             node = parent[node]
-        slot = slots[NEXT, slot]
+        slot = slots[slot, NEXT]
     closure = order[:members]
     closure.sort()  # in place: no allocation per walk
     # closure_upper: children (larger ids) before their parents; Python's min and max.
@@ -214,7 +213,7 @@ def select(steps, cells, nodes, actions, horizon, num_cells, delta, state_term, 
     capacity = 1
     while capacity < 2 * queries:
         capacity *= 2
-    memo = np.full((2, capacity if queries > 1 else 1), EMPTY, dtype=np.int64)
+    memo = np.full((capacity if queries > 1 else 1, 2), EMPTY, dtype=np.int64)
     for query in range(queries):
         step, cell = steps[query], cells[query]
         pair = step * num_cells + cell
@@ -256,9 +255,9 @@ def _has_room(horizon, sizes, tree, meta, table, slots, counters):
     """Whether one more episode fits: one expansion and one slot (two table entries) per step."""
     if np.max(meta[SIZE]) + 2 > tree.shape[2]:
         return False
-    if counters[SLOTS] + horizon > slots.shape[1]:
+    if counters[SLOTS] + horizon > slots.shape[0]:
         return False
-    if 2 * (counters[ENTRIES] + 2 * horizon) > table.shape[1]:
+    if 2 * (counters[ENTRIES] + 2 * horizon) > table.shape[0]:
         return False
     return np.max(meta[MAX_DEPTH]) + 2 < sizes.shape[0]
 
@@ -332,17 +331,17 @@ def apply_episodes(start, rows, lengths, cells, nodes, rewards, attacked, horizo
                     visits = 1
                     slot = counters[SLOTS]
                     counters[SLOTS] += 1
-                    slots[NODE, slot] = node
-                    slots[PAIR, slot] = pair
-                    slots[COUNT, slot] = 1
+                    slots[slot, NODE] = node
+                    slots[slot, PAIR] = pair
+                    slots[slot, COUNT] = 1
                     mean[slot] = (1 - 1 / 1) * 0.0 + value / 1
-                    slots[NEXT, slot] = find(table, (pair << 32) | HEAD)
+                    slots[slot, NEXT] = find(table, (pair << 32) | HEAD)
                     counters[ENTRIES] += store(table, (pair << 32) | HEAD, slot)
                     counters[ENTRIES] += store(table, (pair << 32) | node, slot)
                 else:
-                    visits = slots[COUNT, slot] + 1
+                    visits = slots[slot, COUNT] + 1
                     mean[slot] = (1 - 1 / visits) * mean[slot] + value / visits
-                    slots[COUNT, slot] = visits
+                    slots[slot, COUNT] = visits
                 # Expansion rule, with this episode's k and the current node count.
                 if tree[LEFT, step, node] < 0:
                     radius = (horizon - step) * root / math.sqrt(2.0 * visits)
@@ -362,11 +361,11 @@ def load_slots(pairs, nodes, counts, means, table, slots, mean):
     entries = 0
     for slot in range(pairs.shape[0]):
         pair = pairs[slot]
-        slots[NODE, slot] = nodes[slot]
-        slots[PAIR, slot] = pair
-        slots[COUNT, slot] = counts[slot]
+        slots[slot, NODE] = nodes[slot]
+        slots[slot, PAIR] = pair
+        slots[slot, COUNT] = counts[slot]
         mean[slot] = means[slot]
-        slots[NEXT, slot] = find(table, (pair << 32) | HEAD)
+        slots[slot, NEXT] = find(table, (pair << 32) | HEAD)
         entries += store(table, (pair << 32) | HEAD, slot)
         entries += store(table, (pair << 32) | nodes[slot], slot)
     return entries

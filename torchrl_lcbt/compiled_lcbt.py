@@ -75,9 +75,9 @@ class CompiledLCBT(LCBT):
         self._tree[kernels.INDEX] = 1
         self._boxes = np.zeros((3, horizon, nodes, self.dim), dtype=np.float64)
         self._meta = np.zeros((3, horizon), dtype=np.int64)
-        self._slots = np.zeros((4, slots), dtype=np.int64)
+        self._slots = np.zeros((slots, 4), dtype=np.int64)
         self._mean = np.zeros(slots, dtype=np.float64)
-        self._table = np.full((2, 4 * slots), kernels.EMPTY, dtype=np.int64)
+        self._table = np.full((4 * slots, 2), kernels.EMPTY, dtype=np.int64)
         self._scratch(nodes)
         self._sizes = np.array([self.size_term(depth) for depth in range(kernels.SIZE_TERMS)])
         self._no_actions = np.empty((0, self.dim), dtype=np.float64)
@@ -126,20 +126,20 @@ class CompiledLCBT(LCBT):
             boxes[:, :, :nodes] = self._boxes
             self._tree, self._boxes = tree, boxes
             self._scratch(capacity)
-        slots, used = self._slots.shape[1], int(self._counters[kernels.SLOTS])
+        slots, used = self._slots.shape[0], int(self._counters[kernels.SLOTS])
         if used + self.horizon > slots:
             capacity = max(2 * slots, used + self.horizon)
-            grown = np.zeros((4, capacity), dtype=np.int64)
-            grown[:, :used] = self._slots[:, :used]
+            grown = np.zeros((capacity, 4), dtype=np.int64)
+            grown[:used] = self._slots[:used]
             mean = np.zeros(capacity, dtype=np.float64)
             mean[:used] = self._mean[:used]
             self._slots, self._mean = grown, mean
         # At most two new table entries per step (a slot and its pair's list head); the table is
         # kept at most half full, and doubled when it would not be.
         entries = int(self._counters[kernels.ENTRIES]) + 2 * self.horizon
-        if 2 * entries > self._table.shape[1]:
-            capacity = max(2 * self._table.shape[1], 1 << (2 * entries).bit_length())
-            table = np.full((2, capacity), kernels.EMPTY, dtype=np.int64)
+        if 2 * entries > self._table.shape[0]:
+            capacity = max(2 * self._table.shape[0], 1 << (2 * entries).bit_length())
+            table = np.full((capacity, 2), kernels.EMPTY, dtype=np.int64)
             kernels.rehash(self._table, table)
             self._table = table
         deepest = int(self._meta[kernels.MAX_DEPTH].max()) + 2

@@ -41,16 +41,16 @@ def tree_state(lcbt: CompiledLCBT) -> dict[str, torch.Tensor]:
 def statistics_state(lcbt: CompiledLCBT) -> dict[str, torch.Tensor]:
     """The statistics as the ``stats_*`` tensors of :meth:`LCBT.state_dict`."""
     used = int(lcbt._counters[kernels.SLOTS])
-    slots = lcbt._slots[:, :used]
-    pair = slots[kernels.PAIR]
+    slots = lcbt._slots[:used]
+    pair = slots[:, kernels.PAIR]
     step = pair // lcbt.num_cells
     # Per tree, in insertion (slot) order, as SparseStatistics stores them.
     order = np.argsort(step, kind="stable")
     return {
         "stats_sizes": torch.from_numpy(np.bincount(step, minlength=lcbt.horizon)),
         "stats_cell": torch.from_numpy((pair % lcbt.num_cells)[order]),
-        "stats_node": torch.from_numpy(slots[kernels.NODE][order]),
-        "stats_count": torch.from_numpy(slots[kernels.COUNT][order]),
+        "stats_node": torch.from_numpy(slots[order, kernels.NODE]),
+        "stats_count": torch.from_numpy(slots[order, kernels.COUNT]),
         "stats_mean": torch.from_numpy(lcbt._mean[:used][order]),
     }
 
@@ -91,7 +91,7 @@ def load_arrays(lcbt: CompiledLCBT, state: dict[str, torch.Tensor]) -> None:
         meta[kernels.MAX_DEPTH, step] = int(tree[kernels.DEPTH, step, :size].max())
         start = stop
     meta[kernels.SIZE] = sizes
-    lcbt._table = np.full((2, 1 << (4 * 2 * used + 16).bit_length()), -1, dtype=np.int64)
+    lcbt._table = np.full((1 << (4 * 2 * used + 16).bit_length(), 2), -1, dtype=np.int64)
     steps = np.repeat(np.arange(lcbt.horizon, dtype=np.int64), counts)
     entries = kernels.load_slots(
         steps * lcbt.num_cells + state["stats_cell"].numpy().astype(np.int64),
