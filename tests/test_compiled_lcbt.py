@@ -79,6 +79,9 @@ def test_compiled_lcbt_rejects_what_it_cannot_do():
         LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="fast")
     with pytest.raises(ValueError, match="implements counts='cell' only"):
         LCBT([-1.0], [1.0], horizon=2, num_cells=3, counts="node", engine="compiled")
+    with pytest.raises(ValueError, match=r"horizon \* num_cells < 2\*\*31"):
+        LCBT([-1.0], [1.0], horizon=2, num_cells=2**30, engine="compiled")
+    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=2**30)) is LCBT  # auto: Python
     with pytest.raises(ValueError, match="horizon"):  # the usual argument checks still apply
         LCBT([-1.0], [1.0], horizon=0, num_cells=3, engine="compiled")
 

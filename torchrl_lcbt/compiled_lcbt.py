@@ -19,7 +19,7 @@ import torch
 from torchrl_lcbt import _kernels as kernels
 from torchrl_lcbt import compiled_state
 from torchrl_lcbt.cover_tree import CoverTrees
-from torchrl_lcbt.lcbt import LCBT, _one_query
+from torchrl_lcbt.lcbt import COMPILED_PAIRS, LCBT, _one_query
 from torchrl_lcbt.statistics import SparseStatistics
 
 __all__ = ["CompiledLCBT"]
@@ -62,6 +62,11 @@ class CompiledLCBT(LCBT):
             )
         kwargs["engine"] = "compiled"
         super().__init__(*args, **kwargs)
+        if self.horizon * self.num_cells >= COMPILED_PAIRS:
+            raise ValueError(
+                f"engine='compiled' takes horizon * num_cells < 2**31, got {self.horizon} * "
+                f"{self.num_cells} (use engine='python')"
+            )
         self._allocate(nodes=64, slots=1024)
         self._reset_trees()
 

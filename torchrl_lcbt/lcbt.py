@@ -860,9 +860,9 @@ class LCBT:
 
 _EPISODE_KEYS = ("cell", "node", "reward", "attacked")
 _ENGINES = ("auto", "compiled", "python")
-# "auto" keeps the Python engine above this many (step, cell) pairs: the compiled one holds two
-# dense int64 arrays of that length.
-_COMPILED_PAIRS = 1 << 25
+# The compiled engine keys its hash table by ((step * M + cell) << 32) | node in an int64: it takes
+# fewer than this many (step, cell) pairs ("auto" keeps the Python engine beyond).
+COMPILED_PAIRS = 1 << 31
 
 
 def _resolve_engine(args: tuple, kwargs: dict) -> str:
@@ -880,7 +880,7 @@ def _resolve_engine(args: tuple, kwargs: dict) -> str:
         pairs = int(horizon) * int(num_cells)
     except (IndexError, TypeError, ValueError):
         return "python"
-    return "compiled" if 0 < pairs <= _COMPILED_PAIRS and numba_available() else "python"
+    return "compiled" if 0 < pairs < COMPILED_PAIRS and numba_available() else "python"
 
 
 def _one_query(step, cell) -> bool:
