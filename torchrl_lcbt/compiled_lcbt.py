@@ -11,8 +11,6 @@ rebuilt from the arrays when read after an update (for inspection; the attack ne
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
@@ -74,21 +72,29 @@ class CompiledLCBT(LCBT):
     def _allocate(self, nodes: int, slots: int) -> None:
         """Empty state arrays (layout: :mod:`torchrl_lcbt._kernels`)."""
         horizon = self.horizon
-        self._tree = np.zeros((4, horizon, nodes), dtype=np.int64)
-        self._tree[kernels.LEFT] = -1
-        self._tree[kernels.PARENT] = -1
-        self._tree[kernels.INDEX] = 1
-        self._boxes = np.zeros((3, horizon, nodes, self.dim), dtype=np.float64)
+        self._tree, self._boxes = self._new_tree(nodes)
         self._meta = np.zeros((3, horizon), dtype=np.int64)
         self._slots = np.zeros((slots, 4), dtype=np.int64)
         self._mean = np.zeros(slots, dtype=np.float64)
         self._table = np.full((4 * slots, 2), kernels.EMPTY, dtype=np.int64)
         self._scratch(nodes)
-        self._sizes = np.array([self.size_term(depth) for depth in range(kernels.SIZE_TERMS)])
+        self._sizes = self._size_table(kernels.SIZE_TERMS)
         self._no_actions = np.empty((0, self.dim), dtype=np.float64)
         self._one_query = (np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64))
         # Centres written by the select kernel in the action dtype (float32 and float64).
         self._np_centers = self.representative == "center" and self._np_dtype is not None
+
+    def _new_tree(self, nodes: int) -> tuple[np.ndarray, np.ndarray]:
+        """Empty ``tree [4, H, nodes]`` (no children, no parent, ``I = 1``) and ``boxes``."""
+        tree = np.zeros((4, self.horizon, nodes), dtype=np.int64)
+        tree[kernels.LEFT] = -1
+        tree[kernels.PARENT] = -1
+        tree[kernels.INDEX] = 1
+        return tree, np.zeros((3, self.horizon, nodes, self.dim), dtype=np.float64)
+
+    def _size_table(self, depths: int) -> np.ndarray:
+        """``nu1 rho^D`` for ``D < depths``, as :meth:`LCBT.size_term` computes them."""
+        return np.array([self.size_term(depth) for depth in range(depths)])
 
     def _state(self) -> tuple[np.ndarray, ...]:
         """The arrays every kernel entry point reads, in their order (:data:`_kernels._STATE`)."""
@@ -122,12 +128,8 @@ class CompiledLCBT(LCBT):
         nodes = self._tree.shape[2]
         if int(self._meta[kernels.SIZE].max()) + 2 > nodes:
             capacity = 2 * nodes
-            tree = np.zeros((4, self.horizon, capacity), dtype=np.int64)
-            tree[kernels.LEFT] = -1
-            tree[kernels.PARENT] = -1
-            tree[kernels.INDEX] = 1
+            tree, boxes = self._new_tree(capacity)
             tree[:, :, :nodes] = self._tree
-            boxes = np.zeros((3, self.horizon, capacity, self.dim), dtype=np.float64)
             boxes[:, :, :nodes] = self._boxes
             self._tree, self._boxes = tree, boxes
             self._scratch(capacity)
@@ -149,7 +151,7 @@ class CompiledLCBT(LCBT):
             self._table = table
         deepest = int(self._meta[kernels.MAX_DEPTH].max()) + 2
         if deepest >= self._sizes.shape[0]:
-            self._sizes = np.array([self.size_term(depth) for depth in range(2 * deepest)])
+            self._sizes = self._size_table(2 * deepest)
 
     # ------------------------------------------------------------------ LCBT's state, from the arrays
     @property
@@ -201,14 +203,6 @@ class CompiledLCBT(LCBT):
 
     def _tree_sizes(self) -> list[int]:
         return self._meta[kernels.SIZE].tolist()
-
-    def _log_root(self) -> float:
-        key = (self._episodes, self.num_nodes)
-        if key != self._root_key:
-            k = max(key[0], 1)
-            self._root = math.sqrt(math.log(2 * self.num_cells * k * key[1] / self.delta))
-            self._root_key = key
-        return self._root
 
     def _invalidate(self) -> None:
         self._version += 1
@@ -306,7 +300,13 @@ class CompiledLCBT(LCBT):
     # ------------------------------------------------------------------ update
     def update_episode(self, cell, node, reward, attacked) -> None:
         columns = (cell, node, reward, attacked)
-        if all(type(column) is torch.Tensor and column.ndim == 1 for column in columns) and (
+        if all(
+            type(column) is torch.Tensor
+            and column.ndim == 1
+            and column.is_cpu
+            and not column.requires_grad
+            for column in columns
+        ) and (
             cell.dtype == node.dtype == torch.int64
             and reward.dtype == torch.float64
             and attacked.dtype == torch.bool

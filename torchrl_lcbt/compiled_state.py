@@ -104,6 +104,4 @@ def load_arrays(lcbt: CompiledLCBT, state: dict[str, torch.Tensor]) -> None:
     )
     lcbt._counters[:] = (int(state["episodes"]), sum(sizes), used, entries, 0)
     deepest = int(meta[kernels.MAX_DEPTH].max())
-    lcbt._sizes = np.array(
-        [lcbt.size_term(depth) for depth in range(max(kernels.SIZE_TERMS, 2 * deepest + 2))]
-    )
+    lcbt._sizes = lcbt._size_table(max(kernels.SIZE_TERMS, 2 * deepest + 2))

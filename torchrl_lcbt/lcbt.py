@@ -203,10 +203,10 @@ class LCBT:
         ``u`` never decreases (``k`` and the node count only grow), which the choice cache of
         :meth:`_select_one` relies on.
         """
-        key = (self._episodes, self.trees.num_nodes)
+        key = (self._episodes, self.num_nodes)
         if key != self._root_key:
-            k = max(self._episodes, 1)
-            log_term = math.log(2 * self.num_cells * k * self.trees.num_nodes / self.delta)
+            k = max(key[0], 1)
+            log_term = math.log(2 * self.num_cells * k * key[1] / self.delta)
             self._root = math.sqrt(log_term)
             self._root_key = key
         return self._root
