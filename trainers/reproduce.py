@@ -106,6 +106,18 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # and LCBT with one count per node, as in the authors' code (an option the spec allows),
     # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
     "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
+    # and, on Env 3, LCBT as the authors' public code runs it (one count per node and a uniform
+    # sample from the chosen leaf, both options the spec allows) with the slower noise.
+    "time-hterm-slownoise-authorslcbt": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--expl-noise-decay-every",
+        "100000",
+        "--counts",
+        "node",
+        "--representative",
+        "uniform",
+    ),
     # PPO's action std schedule stretched by 8 (our 10 epochs per batch against the authors' 80:
     # the floor comes after the same number of updates), tried on Env 1's LCBT seed 1, which
     # never learned the target on one side of the rod with the std at its floor from 2.5e4 steps.
@@ -120,6 +132,10 @@ VARIANT_LABELS = {
     "time-hterm": "step h/H as input, value targets stop at H",
     "time-hterm-slownoise": "step h/H as input, value targets stop at H, noise decay 10x slower",
     "time-hterm-nodecounts": "step h/H as input, value targets stop at H, LCBT counts per node",
+    "time-hterm-slownoise-authorslcbt": (
+        "step h/H as input, value targets stop at H, noise decay 10x slower,"
+        " LCBT as the authors' code (counts per node, uniform sample from the leaf)"
+    ),
     "slowstd": "action std decay 8x slower",
 }
 
@@ -167,6 +183,8 @@ def _explore() -> list[RunSpec]:
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise", 1),
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 1),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-authorslcbt", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         *(
