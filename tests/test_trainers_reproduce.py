@@ -123,7 +123,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-s1",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-authorslcbt-s0",
+        "vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s1",
         "slider-ppo-lcbt-slowstd-s0",
@@ -138,8 +138,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
     nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
     assert nodes.options == base + ("--counts", "node")
-    authors = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-authorslcbt-s0"]
-    assert authors.options == slow.options + ("--counts", "node", "--representative", "uniform")
+    uniform = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0"]
+    assert uniform.options == slow.options + ("--counts", "node", "--representative", "uniform")
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
     )

@@ -106,9 +106,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # and LCBT with one count per node, as in the authors' code (an option the spec allows),
     # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
     "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
-    # and, on Env 3, LCBT as the authors' public code runs it (one count per node and a uniform
-    # sample from the chosen leaf, both options the spec allows) with the slower noise.
-    "time-hterm-slownoise-authorslcbt": (
+    # and, on Env 3 with the slower noise, two of the authors' public code's LCBT choices that the
+    # spec allows as options: one count per node and a uniform sample from the chosen leaf.
+    "time-hterm-slownoise-nodeuniform": (
         "--time-input",
         "--terminal-at-horizon",
         "--expl-noise-decay-every",
@@ -132,9 +132,9 @@ VARIANT_LABELS = {
     "time-hterm": "step h/H as input, value targets stop at H",
     "time-hterm-slownoise": "step h/H as input, value targets stop at H, noise decay 10x slower",
     "time-hterm-nodecounts": "step h/H as input, value targets stop at H, LCBT counts per node",
-    "time-hterm-slownoise-authorslcbt": (
+    "time-hterm-slownoise-nodeuniform": (
         "step h/H as input, value targets stop at H, noise decay 10x slower,"
-        " LCBT as the authors' code (counts per node, uniform sample from the leaf)"
+        " LCBT counts per node, uniform sample from the leaf"
     ),
     "slowstd": "action std decay 8x slower",
 }
@@ -184,7 +184,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "lcbt", "time-hterm-nodecounts", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise", 1),
-        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-authorslcbt", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-nodeuniform", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         *(
