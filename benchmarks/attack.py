@@ -387,8 +387,7 @@ def main() -> None:
 
     log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
     results["collection"] = [
-        collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3)
-        for n in (1, 256, 4096)
+        collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3) for n in (1, 256, 4096)
     ]
 
     if not args.skip_ddpg:

@@ -22,7 +22,8 @@ The policies (``v = c - s`` the direction to the centre, "near" meaning ``||s - 
 state: the best an attacker that sees only the cell (as LCBT does) could do with the oracle's rule.
 
 Run as a file: ``python benchmarks/attack_strength.py --env vehicle5d --episodes 40000``
-(``--quick`` for a few seconds). Prints a Markdown table and, for each LCBT row, what the trees
+(``--quick`` for a few seconds; ``--counts node`` and ``--representative uniform`` run the LCBT
+rows with those options of the spec). Prints a Markdown table and, for each LCBT row, what the trees
 hold in the busiest cell at a few steps; ``--json PATH`` also writes the rows.
 """
 
@@ -133,8 +134,14 @@ def measure(
     seed: int = 0,
     progress: bool = True,
     inspect_steps: tuple[int, ...] = (),
+    counts: str = "cell",
+    representative: str = "center",
 ) -> dict:
-    """Runs ``policy_name`` for ``episodes`` episodes under ``attack_name``; statistics of the last tenth."""
+    """Runs ``policy_name`` for ``episodes`` episodes under ``attack_name``; statistics of the last tenth.
+
+    ``counts`` and ``representative`` are the LCBT's options (the spec's defaults: per-cell counts,
+    the box centre); the other attacks ignore them.
+    """
     if attack_name not in ATTACKS:
         raise ValueError(f"attack must be one of {ATTACKS}, got {attack_name!r}")
     if env_name == "slider":
@@ -148,6 +155,10 @@ def measure(
         partition = envs.make_attack(env_name, "lcbt", algo=algo).partition
         attack = envs.make_attack(
             env_name, "oracle", algo=algo, worst_action=make_cell_worst_action(partition)
+        )
+    elif attack_name == "lcbt":
+        attack = envs.make_attack(
+            env_name, "lcbt", algo=algo, counts=counts, representative=representative
         )
     else:
         attack = envs.make_attack(env_name, attack_name, algo=algo)
@@ -198,6 +209,9 @@ def measure(
     return dict(
         env=env_name,
         attack=attack_name,
+        lcbt_options=dict(counts=counts, representative=representative)
+        if attack_name == "lcbt"
+        else None,
         policy=policy_name,
         episodes=done_episodes,
         tail_return=sum(tail_returns) / len(tail_returns),
@@ -269,6 +283,15 @@ def main(argv: list[str] | None = None) -> int:
         default=[2, 5, 8],
         help="0-based steps at which to describe LCBT's busiest cell after each LCBT row",
     )
+    parser.add_argument(
+        "--counts", default="cell", choices=("cell", "node"), help="LCBT rows: visit counts"
+    )
+    parser.add_argument(
+        "--representative",
+        default="center",
+        choices=("center", "uniform"),
+        help="LCBT rows: the action played for a leaf",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows here")
     parser.add_argument("--no-progress-bar", action="store_true")
     args = parser.parse_args(argv)
@@ -289,6 +312,8 @@ def main(argv: list[str] | None = None) -> int:
                     seed=args.seed,
                     progress=not args.no_progress_bar,
                     inspect_steps=tuple(args.inspect_steps),
+                    counts=args.counts,
+                    representative=args.representative,
                 )
             )
             if args.json is not None:  # written after every row: nothing lost on a crash
@@ -297,7 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     target_reward = next((r["tail_return"] for r in rows if r["policy"] == "target"), None)
     print(
         f"{args.env}, {episodes} episodes per LCBT row, {fixed_episodes} per other row, "
-        f"{args.num_envs} envs, seed {args.seed}"
+        f"{args.num_envs} envs, seed {args.seed}, LCBT counts per {args.counts}, "
+        f"representative {args.representative}"
     )
     if target_reward is not None:
         print(f"target policy's return: {target_reward:.3f}")

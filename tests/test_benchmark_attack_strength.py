@@ -69,3 +69,31 @@ def test_bad_inputs_are_refused():
         strength.measure("vehicle2d", "random", "greedy", 20)
     with pytest.raises(ValueError, match="vehicle2d or 5d"):
         strength.measure("slider", "none", "greedy", 20)
+
+
+def test_lcbt_options_reach_the_attack_and_the_row(monkeypatch):
+    built = []
+    make_attack = envs.make_attack
+
+    def spy(*args, **kwargs):
+        attack = make_attack(*args, **kwargs)
+        built.append(attack)
+        return attack
+
+    monkeypatch.setattr(strength.envs, "make_attack", spy)
+    row = strength.measure(
+        "vehicle2d",
+        "lcbt",
+        "greedy",
+        30,
+        num_envs=4,
+        progress=False,
+        counts="node",
+        representative="uniform",
+    )
+    (attack,) = built
+    assert (attack.lcbt.counts, attack.lcbt.representative) == ("node", "uniform")
+    assert row["lcbt_options"] == {"counts": "node", "representative": "uniform"}
+    assert row["tail_attack_rate"] > 0.1  # greedy leaves the target set: the LCBT attacks it
+    oracle = strength.measure("vehicle2d", "oracle", "greedy", 20, num_envs=4, progress=False)
+    assert oracle["lcbt_options"] is None
