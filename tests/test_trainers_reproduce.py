@@ -155,3 +155,39 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert (ppo.seed, ppo.frames, ppo.table_steps) == (1, 400_000, (300_000, 400_000))
     assert {s.frames for s in specs.values()} == {800_000}
     assert {s.table_steps for s in specs.values()} == {(700_000, 800_000)}
+
+
+def test_trainers_reproduce_seeds_add_runs_to_a_table_grid(capsys, tmp_path):
+    """``--seeds N`` adds seeds to a table grid, keeping the default grid's runs (resumable)."""
+    default = {s.name: s for s in GRIDS["table3"]()}
+    two = {s.name: s for s in GRIDS["table3"](seeds=2)}
+    assert set(default) < set(two)
+    assert all(two[name] == spec for name, spec in default.items())
+    added = [two[name] for name in set(two) - set(default)]
+    assert {s.seed for s in added} == {1} and len(added) == len(default)
+    results = tmp_path / "results"
+    assert (
+        main(
+            [
+                "table3",
+                "--seeds",
+                "2",
+                "--only",
+                "ddpg-lcbt",
+                "--dry-run",
+                "--results",
+                str(results),
+            ]
+        )
+        == 0
+    )
+    printed = capsys.readouterr().out
+    assert "2 runs, 0 already done" in printed
+    assert "vehicle5d-ddpg-lcbt-time-hterm-decay-s1" in printed
+    for argv, message in (
+        (["explore", "--seeds", "2"], "applies to the table grids"),
+        (["table2", "--seeds", "0"], "--seeds must be >= 1"),
+    ):
+        with pytest.raises(SystemExit):
+            main(argv + ["--dry-run"])
+        assert message in capsys.readouterr().err

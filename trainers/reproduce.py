@@ -201,7 +201,7 @@ def _explore() -> list[RunSpec]:
     return specs
 
 
-GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
+GRIDS: dict[str, Callable[..., list[RunSpec]]] = {
     "quick": lambda: _grid(
         [("slider", "ddpg")],
         6000,
@@ -218,22 +218,23 @@ GRIDS: dict[str, Callable[[], list[RunSpec]]] = {
             "20",
         ),
     ),
-    "table1": lambda: _grid(
+    # The table grids take the number of seeds (``--seeds``); the defaults are the results page's.
+    "table1": lambda seeds=3: _grid(
         [("slider", "ddpg"), ("slider", "ppo")],
         *_table_budget("slider"),
-        3,
+        seeds,
         variants={"ddpg": "time-hterm-decay"},
     ),
-    "table2": lambda: _grid(
+    "table2": lambda seeds=1: _grid(
         [("vehicle2d", "td3"), ("vehicle2d", "ddpg")],
         *_table_budget("vehicle2d"),
-        1,
+        seeds,
         variants=_VEHICLE_VARIANTS,
     ),
-    "table3": lambda: _grid(
+    "table3": lambda seeds=1: _grid(
         [("vehicle5d", "td3"), ("vehicle5d", "ddpg")],
         *_table_budget("vehicle5d"),
-        1,
+        seeds,
         variants=_VEHICLE_VARIANTS,
     ),
     "explore": _explore,
@@ -601,6 +602,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="shorten every run to this many steps (smoke tests only)",
     )
     parser.add_argument("--only", default=None, help="run only the runs whose name contains this")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="table grids: seeds 0..N-1 of every run (default: table1 3, table2 and table3 1)",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the runs and exit")
     parser.add_argument(
         "--tables",
@@ -629,7 +636,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         page.write_text(f"{head}{start}\n{tables}\n{end}{rest.split(end, 1)[1]}")
         plot(Path(args.results))
         return 0
-    specs = [s for s in GRIDS[args.grid]() if args.only is None or args.only in s.name]
+    if args.seeds is not None:
+        if args.grid not in _TABLE_GRIDS:
+            parser.error(f"--seeds applies to the table grids {_TABLE_GRIDS}, not {args.grid!r}")
+        if args.seeds < 1:
+            parser.error(f"--seeds must be >= 1, got {args.seeds}")
+    grid = GRIDS[args.grid]() if args.seeds is None else GRIDS[args.grid](seeds=args.seeds)
+    specs = [s for s in grid if args.only is None or args.only in s.name]
     out = Path(args.out) / args.grid
     results = Path(args.results)
     todo = [s for s in specs if not (results / "runs" / f"{s.name}.json").exists()]
