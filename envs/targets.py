@@ -13,7 +13,6 @@ they ignore it (the paper's worst actions are stationary).
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -21,6 +20,7 @@ from torch import nn
 
 from envs.slider import SLIDER_TARGET_BOUND
 from envs.vehicle import VEHICLE_CENTER, VEHICLE_TARGET_RADIUS
+from torchrl_lcbt.target import _SCALARS
 
 __all__ = [
     "SliderTargetPolicy",
@@ -31,8 +31,9 @@ __all__ = [
 ]
 
 
-# Python-float arithmetic in each dtype (numpy's float32 scalars are IEEE single precision).
-_FLOATS = {torch.float32: np.float32, torch.float64: float}
+# Python-float arithmetic in each dtype (numpy's float32 scalars are IEEE single precision): the
+# target set's one-coordinate check uses the same table.
+_FLOATS = _SCALARS
 
 
 class SliderTargetPolicy(nn.Module):

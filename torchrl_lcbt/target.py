@@ -137,29 +137,32 @@ class TargetActionSet:
             if found is not None and len(found[0]) == 1:
                 values, dtype = found
                 value = values[0]
-                if value != value:
-                    no_nan("target action", torch.tensor(values))
-                if dtype != action.dtype:  # Tensor.to: round to the nearest
+                if dtype != action.dtype:  # Tensor.to: round to the nearest (NaN stays NaN)
                     value = float(scalar(value))
-                return bool(abs(scalar(action.item()) - scalar(value)) <= scalar(self.radius))
+                return self._within_one(action, value, scalar, values)
         target = self.target(obs)
         if target.shape != action.shape:
             return bool(self.contains(obs, action))  # raises the usual shape error
         if scalar is not None and target.dtype == action.dtype:
-            # One action coordinate: the distance is |a - t| for either norm (torch's vector_norm
-            # of one element is exactly the absolute value), computed in the action's dtype as
-            # torch does, and compared with the radius rounded to that dtype, as torch's
-            # ``tensor <= float`` does.
-            value = target.item()
-            if value != value:
-                no_nan("target action", target)
-            return bool(abs(scalar(action.item()) - scalar(value)) <= scalar(self.radius))
+            return self._within_one(action, target.item(), scalar, target)
         if any(x != x for x in target.reshape(-1).tolist()):
             no_nan("target action", target)
         if target.dtype != action.dtype:
             target = target.to(action.dtype)
         distance = torch.linalg.vector_norm(action - target, ord=self.norm, dim=-1)
         return bool(distance <= self.radius)
+
+    def _within_one(self, action: torch.Tensor, value: float, scalar, source) -> bool:
+        """Whether the one-coordinate ``action`` is within the radius of the target ``value``.
+
+        The distance is ``|a - t|`` for either norm (torch's vector_norm of one element is exactly
+        the absolute value), computed in the action's dtype (``scalar``) as torch does, and
+        compared with the radius rounded to that dtype, as torch's ``tensor <= float`` does. A NaN
+        target raises the usual error about ``source`` (the target as a tensor or list).
+        """
+        if value != value:
+            no_nan("target action", torch.as_tensor(source))
+        return bool(abs(scalar(action.item()) - scalar(value)) <= scalar(self.radius))
 
     def contains(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """Whether each action lies in :math:`\\mathcal{A}^\\dagger(s)`, shape ``action.shape[:-1]``."""
