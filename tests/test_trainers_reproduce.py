@@ -1,9 +1,11 @@
 """lcbt-reproduce runs a grid, skips finished runs and writes per-run and aggregate results."""
 
+import dataclasses
 import json
 
 import pytest
 
+from trainers.cli import parse
 from trainers.reproduce import GRIDS, main, render_tables
 
 KEYS = {
@@ -126,6 +128,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s1",
+        "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",
@@ -140,6 +144,16 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert nodes.options == base + ("--counts", "node")
     uniform = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0"]
     assert uniform.options == slow.options + ("--counts", "node", "--representative", "uniform")
+    # one change: the update-to-data ratio replaces the reduced setting's 0.1 (given once)
+    utd = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options
+    ddpg_base = next(
+        s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
+    ).options
+    ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
+    for changed, before in ((utd, slow.options), (ddpg_utd, ddpg_base)):
+        assert changed.count("--utd-ratio") == 1
+        assert parse(list(before)).utd_ratio == 0.1
+        assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
     )

@@ -122,6 +122,20 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # the floor comes after the same number of updates), tried on Env 1's LCBT seed 1, which
     # never learned the target on one side of the rod with the std at its floor from 2.5e4 steps.
     "slowstd": ("--action-std-decay-every", "20000"),
+    # A quarter of the paper's update-to-data ratio instead of a tenth (2.5x the updates, the most
+    # a run of 8e5 steps allows in about 1.5 hours here), on Env 3's LCBT cell for TD3 (with the
+    # slower noise) and DDPG: tests whether the critic trained on fewer updates is what lets the
+    # agents settle just outside the target set, where LCBT punishes about half as hard as the
+    # oracle (docs/results.md).
+    "time-hterm-slownoise-utd025": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--expl-noise-decay-every",
+        "100000",
+        "--utd-ratio",
+        "0.25",
+    ),
+    "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -137,7 +151,20 @@ VARIANT_LABELS = {
         " LCBT counts per node, uniform sample from the leaf"
     ),
     "slowstd": "action std decay 8x slower",
+    "time-hterm-slownoise-utd025": (
+        "step h/H as input, value targets stop at H, noise decay 10x slower,"
+        " update-to-data ratio 0.25"
+    ),
+    "time-hterm-decay-utd025": (
+        "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.25"
+    ),
 }
+
+
+def _without_flags(pairs: tuple[str, ...], changes: tuple[str, ...]) -> tuple[str, ...]:
+    """``pairs`` (flag, value, flag, value, ...) less the flags that ``changes`` sets again."""
+    kept = [pairs[i : i + 2] for i in range(0, len(pairs), 2) if pairs[i] not in changes]
+    return tuple(item for pair in kept for item in pair)
 
 
 def _grid(
@@ -155,7 +182,8 @@ def _grid(
     for seed in range(seeds):
         for env, algo in envs_algos:
             variant = (variants or {}).get(algo, "")
-            options = _REDUCED[algo] + common + extra + VARIANTS.get(variant, ())
+            changes = VARIANTS.get(variant, ())
+            options = _without_flags(_REDUCED[algo], changes) + common + extra + changes
             for attack in ATTACKS:
                 specs.append(
                     RunSpec(env, algo, attack, seed, frames, table_steps, options, variant)
@@ -187,6 +215,8 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-nodeuniform", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
+        ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
