@@ -129,6 +129,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-oracle-time-hterm-slownoise-s0",
         "vehicle5d-td3-oracle-time-hterm-slownoise-s1",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0",
+        "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",

@@ -216,6 +216,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 1),
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
