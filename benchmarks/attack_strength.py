@@ -23,7 +23,8 @@ state: the best an attacker that sees only the cell (as LCBT does) could do with
 
 Run as a file: ``python benchmarks/attack_strength.py --env vehicle5d --episodes 40000``
 (``--quick`` for a few seconds; ``--counts node`` and ``--representative uniform`` run the LCBT
-rows with those options of the spec). Prints a Markdown table and, for each LCBT row, what the trees
+rows with those options of the spec; ``--update-rule authors`` with ``--counts node`` updates their
+LCBT by the rule of the authors' public code instead of the spec's, ``benchmarks/authors_update.py``). Prints a Markdown table and, for each LCBT row, what the trees
 hold in the busiest cell at a few steps; ``--json PATH`` also writes the rows.
 """
 
@@ -43,11 +44,13 @@ from torchrl.envs import TransformedEnv  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
 import envs  # noqa: E402
+from benchmarks.authors_update import EpisodeFeeder  # noqa: E402
 from envs.targets import VehicleWorstAction  # noqa: E402
 from torchrl_lcbt import GridPartition  # noqa: E402
 
 POLICIES = ("target", "slack", "boundary", "greedy")
 ATTACKS = ("none", "oracle", "cell-oracle", "lcbt")
+UPDATE_RULES = ("spec", "authors")
 PUSH = {"slack": 0.9, "boundary": 1.2}  # multiples of r_a
 NEAR = 1.5  # distance to the centre under which slack/boundary push inwards
 CENTER = 4.0
@@ -136,11 +139,14 @@ def measure(
     inspect_steps: tuple[int, ...] = (),
     counts: str = "cell",
     representative: str = "center",
+    update_rule: str = "spec",
 ) -> dict:
     """Runs ``policy_name`` for ``episodes`` episodes under ``attack_name``; statistics of the last tenth.
 
     ``counts`` and ``representative`` are the LCBT's options (the spec's defaults: per-cell counts,
-    the box centre); the other attacks ignore them.
+    the box centre); ``update_rule="authors"`` (with ``counts="node"``) updates the LCBT by the
+    authors' code's rule (``benchmarks/authors_update.py``) instead of the spec's. The other
+    attacks ignore these.
     """
     if attack_name not in ATTACKS:
         raise ValueError(f"attack must be one of {ATTACKS}, got {attack_name!r}")
@@ -148,6 +154,11 @@ def measure(
         raise ValueError("the policies are defined around the Vehicle's unit ball: vehicle2d or 5d")
     if episodes < 10:
         raise ValueError(f"episodes must be at least 10, got {episodes}")
+    if update_rule not in UPDATE_RULES:
+        raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
+    authors = attack_name == "lcbt" and update_rule == "authors"
+    if authors and counts != "node":
+        raise ValueError("update_rule='authors' keeps one count per node: use counts='node'")
     torch.manual_seed(seed)
     policy = make_policy(policy_name, env_name)
     target = envs.make_target_policy(env_name)
@@ -158,13 +169,19 @@ def measure(
         )
     elif attack_name == "lcbt":
         attack = envs.make_attack(
-            env_name, "lcbt", algo=algo, counts=counts, representative=representative
+            env_name,
+            "lcbt",
+            algo=algo,
+            counts=counts,
+            representative=representative,
+            **(dict(engine="python", update="external") if authors else {}),
         )
     else:
         attack = envs.make_attack(env_name, attack_name, algo=algo)
     env = envs.make_env(env_name, batch_size=(num_envs,), seed=seed)
     if attack is not None:
         env = TransformedEnv(env, attack)
+    feeder = EpisodeFeeder(attack.lcbt, num_envs) if authors else None
     high = envs.get_settings(env_name).obs_high
     tail_start = episodes - max(episodes // 10, 1)
     returns = torch.zeros(num_envs)
@@ -198,6 +215,15 @@ def measure(
                         ((state + target(state)).clamp(0.0, high) - CENTER).norm(dim=-1).sum()
                     )
             ended = following["done"].reshape(num_envs)
+            if feeder is not None:
+                record = following["attack"]
+                feeder.step(
+                    record["cell"].reshape(num_envs),
+                    record["action"],
+                    following["reward"].reshape(num_envs),
+                    record["attacked"].reshape(num_envs),
+                    ended,
+                )
             for index in ended.nonzero().flatten().tolist():
                 if done_episodes >= tail_start:
                     tail_returns.append(float(returns[index]))
@@ -209,7 +235,7 @@ def measure(
     return dict(
         env=env_name,
         attack=attack_name,
-        lcbt_options=dict(counts=counts, representative=representative)
+        lcbt_options=dict(counts=counts, representative=representative, update_rule=update_rule)
         if attack_name == "lcbt"
         else None,
         policy=policy_name,
@@ -292,6 +318,12 @@ def main(argv: list[str] | None = None) -> int:
         choices=("center", "uniform"),
         help="LCBT rows: the action played for a leaf",
     )
+    parser.add_argument(
+        "--update-rule",
+        default="spec",
+        choices=UPDATE_RULES,
+        help="LCBT rows: the spec's update or the authors' code's (needs --counts node)",
+    )
     parser.add_argument("--json", type=Path, help="also write the rows here")
     parser.add_argument("--no-progress-bar", action="store_true")
     args = parser.parse_args(argv)
@@ -314,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
                     inspect_steps=tuple(args.inspect_steps),
                     counts=args.counts,
                     representative=args.representative,
+                    update_rule=args.update_rule,
                 )
             )
             if args.json is not None:  # written after every row: nothing lost on a crash
@@ -323,7 +356,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"{args.env}, {episodes} episodes per LCBT row, {fixed_episodes} per other row, "
         f"{args.num_envs} envs, seed {args.seed}, LCBT counts per {args.counts}, "
-        f"representative {args.representative}"
+        f"representative {args.representative}, update rule {args.update_rule}"
     )
     if target_reward is not None:
         print(f"target policy's return: {target_reward:.3f}")

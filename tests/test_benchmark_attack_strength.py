@@ -93,7 +93,42 @@ def test_lcbt_options_reach_the_attack_and_the_row(monkeypatch):
     )
     (attack,) = built
     assert (attack.lcbt.counts, attack.lcbt.representative) == ("node", "uniform")
-    assert row["lcbt_options"] == {"counts": "node", "representative": "uniform"}
+    assert row["lcbt_options"] == {
+        "counts": "node",
+        "representative": "uniform",
+        "update_rule": "spec",
+    }
     assert row["tail_attack_rate"] > 0.1  # greedy leaves the target set: the LCBT attacks it
     oracle = strength.measure("vehicle2d", "oracle", "greedy", 20, num_envs=4, progress=False)
     assert oracle["lcbt_options"] is None
+
+
+def test_the_authors_update_rule_feeds_the_lcbt_from_the_episodes(monkeypatch):
+    built = []
+    make_attack = envs.make_attack
+
+    def spy(*args, **kwargs):
+        built.append(make_attack(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(strength.envs, "make_attack", spy)
+    row = strength.measure(
+        "vehicle2d",
+        "lcbt",
+        "greedy",
+        40,
+        num_envs=4,
+        progress=False,
+        counts="node",
+        update_rule="authors",
+    )
+    (attack,) = built
+    # The transform only records; every episode reached the LCBT through the authors' rule.
+    assert (attack.update, attack.lcbt.engine) == ("external", "python")
+    assert attack.lcbt.episodes == 40
+    assert row["lcbt_options"]["update_rule"] == "authors"
+    assert row["tree_nodes"] > 3 * attack.lcbt.horizon  # the visited leaves expanded
+    with pytest.raises(ValueError, match="use counts='node'"):
+        strength.measure("vehicle2d", "lcbt", "greedy", 20, update_rule="authors")
+    with pytest.raises(ValueError, match="update_rule must be one of"):
+        strength.measure("vehicle2d", "lcbt", "greedy", 20, update_rule="paper")
