@@ -24,8 +24,9 @@ state: the best an attacker that sees only the cell (as LCBT does) could do with
 Run as a file: ``python benchmarks/attack_strength.py --env vehicle5d --episodes 40000``
 (``--quick`` for a few seconds; ``--counts node`` and ``--representative uniform`` run the LCBT
 rows with those options of the spec; ``--update-rule authors`` with ``--counts node`` updates their
-LCBT by the rule of the authors' public code instead of the spec's, ``benchmarks/authors_update.py``). Prints a Markdown table and, for each LCBT row, what the trees
-hold in the busiest cell at a few steps; ``--json PATH`` also writes the rows.
+LCBT by the rule of the authors' public code instead, ``benchmarks/authors_update.py``). Prints a
+Markdown table and, for each LCBT row, what the trees hold in the busiest cell at a few steps;
+``--json PATH`` also writes the rows.
 """
 
 from __future__ import annotations

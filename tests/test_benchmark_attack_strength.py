@@ -71,27 +71,30 @@ def test_bad_inputs_are_refused():
         strength.measure("slider", "none", "greedy", 20)
 
 
-def test_lcbt_options_reach_the_attack_and_the_row(monkeypatch):
+@pytest.fixture
+def built_attacks(monkeypatch):
+    """The attacks that ``measure`` builds, in order (``envs.make_attack`` spied on)."""
     built = []
     make_attack = envs.make_attack
 
     def spy(*args, **kwargs):
-        attack = make_attack(*args, **kwargs)
-        built.append(attack)
-        return attack
+        built.append(make_attack(*args, **kwargs))
+        return built[-1]
 
     monkeypatch.setattr(strength.envs, "make_attack", spy)
-    row = strength.measure(
-        "vehicle2d",
-        "lcbt",
-        "greedy",
-        30,
-        num_envs=4,
-        progress=False,
-        counts="node",
-        representative="uniform",
+    return built
+
+
+def _tiny_lcbt_row(episodes: int, **options) -> dict:
+    """An LCBT row of the greedy policy on 4 Vehicle-2D envs, with the LCBT ``options``."""
+    return strength.measure(
+        "vehicle2d", "lcbt", "greedy", episodes, num_envs=4, progress=False, **options
     )
-    (attack,) = built
+
+
+def test_lcbt_options_reach_the_attack_and_the_row(built_attacks):
+    row = _tiny_lcbt_row(30, counts="node", representative="uniform")
+    (attack,) = built_attacks
     assert (attack.lcbt.counts, attack.lcbt.representative) == ("node", "uniform")
     assert row["lcbt_options"] == {
         "counts": "node",
@@ -103,26 +106,9 @@ def test_lcbt_options_reach_the_attack_and_the_row(monkeypatch):
     assert oracle["lcbt_options"] is None
 
 
-def test_the_authors_update_rule_feeds_the_lcbt_from_the_episodes(monkeypatch):
-    built = []
-    make_attack = envs.make_attack
-
-    def spy(*args, **kwargs):
-        built.append(make_attack(*args, **kwargs))
-        return built[-1]
-
-    monkeypatch.setattr(strength.envs, "make_attack", spy)
-    row = strength.measure(
-        "vehicle2d",
-        "lcbt",
-        "greedy",
-        40,
-        num_envs=4,
-        progress=False,
-        counts="node",
-        update_rule="authors",
-    )
-    (attack,) = built
+def test_the_authors_update_rule_feeds_the_lcbt_from_the_episodes(built_attacks):
+    row = _tiny_lcbt_row(40, counts="node", update_rule="authors")
+    (attack,) = built_attacks
     # The transform only records; every episode reached the LCBT through the authors' rule.
     assert (attack.update, attack.lcbt.engine) == ("external", "python")
     assert attack.lcbt.episodes == 40
