@@ -131,6 +131,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0",
+        "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",
@@ -151,7 +154,20 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
     ).options
     ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
-    for changed, before in ((utd, slow.options), (ddpg_utd, ddpg_base)):
+    slider_ddpg = next(
+        s for s in GRIDS["table1"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 2
+    )
+    slider_utd = specs.pop("slider-ddpg-lcbt-time-hterm-decay-utd025-s2")
+    assert (slider_utd.seed, slider_utd.frames) == (2, slider_ddpg.frames)
+    assert slider_utd.table_steps == slider_ddpg.table_steps
+    pairs = (
+        (utd, slow.options),
+        (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options, slow.options),
+        (ddpg_utd, ddpg_base),
+        (specs["vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1"].options, ddpg_base),
+        (slider_utd.options, slider_ddpg.options),
+    )
+    for changed, before in pairs:
         assert changed.count("--utd-ratio") == 1
         assert parse(list(before)).utd_ratio == 0.1
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)

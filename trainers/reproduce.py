@@ -126,7 +126,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # a run of 8e5 steps allows in about 1.5 hours here), on Env 3's LCBT cell for TD3 (with the
     # slower noise) and DDPG: tests whether the critic trained on fewer updates is what lets the
     # agents settle just outside the target set, where LCBT punishes about half as hard as the
-    # oracle (docs/results.md).
+    # oracle (docs/results.md); then on Env 2's TD3 LCBT cell, whose attack rate stayed above a
+    # fifth of its start, and on Table 1's DDPG LCBT seed 2, which collapsed between 3e5 and 4e5.
     "time-hterm-slownoise-utd025": (
         "--time-input",
         "--terminal-at-horizon",
@@ -218,6 +219,9 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 1),
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
+        ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
+        ("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", 2),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
