@@ -133,6 +133,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0",
+        "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
+        "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
@@ -160,6 +162,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     slider_utd = specs.pop("slider-ddpg-lcbt-time-hterm-decay-utd025-s2")
     assert (slider_utd.seed, slider_utd.frames) == (2, slider_ddpg.frames)
     assert slider_utd.table_steps == slider_ddpg.table_steps
+    for seed in (0, 1):  # the cell's other seeds, the same options
+        other = specs.pop(f"slider-ddpg-lcbt-time-hterm-decay-utd025-s{seed}")
+        assert (other.seed, other.options) == (seed, slider_utd.options)
     pairs = (
         (utd, slow.options),
         (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options, slow.options),

@@ -221,7 +221,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
-        ("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", 2),
+        *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
