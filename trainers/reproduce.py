@@ -127,7 +127,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # slower noise) and DDPG: tests whether the critic trained on fewer updates is what lets the
     # agents settle just outside the target set, where LCBT punishes about half as hard as the
     # oracle (docs/results.md); then on Env 2's TD3 LCBT cell, whose attack rate stayed above a
-    # fifth of its start, and on Table 1's DDPG LCBT seed 2, which collapsed between 3e5 and 4e5.
+    # fifth of its start, and on Table 1's DDPG LCBT cell (three seeds; its seed 2 collapsed between
+    # 3e5 and 4e5 steps at 0.1).
     "time-hterm-slownoise-utd025": (
         "--time-input",
         "--terminal-at-horizon",
