@@ -133,6 +133,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s0",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -156,6 +159,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
     ).options
     ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
+    env2_ddpg = {s.seed: s for s in GRIDS["table2"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
     slider_ddpg = next(
         s for s in GRIDS["table1"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 2
     )
@@ -170,6 +174,11 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options, slow.options),
         (ddpg_utd, ddpg_base),
         (specs["vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1"].options, ddpg_base),
+        (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1"].options, slow.options),
+        *(
+            (specs[f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s{seed}"].options, spec.options)
+            for seed, spec in sorted(env2_ddpg.items())
+        ),
         (slider_utd.options, slider_ddpg.options),
     )
     for changed, before in pairs:

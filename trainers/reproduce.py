@@ -127,8 +127,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # slower noise) and DDPG: tests whether the critic trained on fewer updates is what lets the
     # agents settle just outside the target set, where LCBT punishes about half as hard as the
     # oracle (docs/results.md); then on Env 2's TD3 LCBT cell, whose attack rate stayed above a
-    # fifth of its start, and on Table 1's DDPG LCBT cell (three seeds; its seed 2 collapsed between
-    # 3e5 and 4e5 steps at 0.1).
+    # fifth of its start (two seeds), on Env 2's DDPG LCBT cell (two seeds; seed 1's rate stayed
+    # just above a fifth at 0.1), and on Table 1's DDPG LCBT cell (three seeds; its seed 2
+    # collapsed between 3e5 and 4e5 steps at 0.1).
     "time-hterm-slownoise-utd025": (
         "--time-input",
         "--terminal-at-horizon",
@@ -221,7 +222,8 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", 1),
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
-        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", 0),
+        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
+        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
