@@ -139,6 +139,16 @@ VARIANTS: dict[str, tuple[str, ...]] = {
         "0.25",
     ),
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
+    # Half the paper's ratio, on Env 2's TD3 LCBT cell only: its attack rate ratio fell from
+    # 0.24-0.29 at 0.1 to 0.206 at 0.25; tests whether more updates take it under a fifth.
+    "time-hterm-slownoise-utd05": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--expl-noise-decay-every",
+        "100000",
+        "--utd-ratio",
+        "0.5",
+    ),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -160,6 +170,10 @@ VARIANT_LABELS = {
     ),
     "time-hterm-decay-utd025": (
         "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.25"
+    ),
+    "time-hterm-slownoise-utd05": (
+        "step h/H as input, value targets stop at H, noise decay 10x slower,"
+        " update-to-data ratio 0.5"
     ),
 }
 
@@ -224,6 +238,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", 0),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
