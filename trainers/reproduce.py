@@ -77,6 +77,14 @@ _HTERM_DECAY = (
     "0.1",
 )
 
+# TD3 with h/H as input, value targets stopping at H and its noise decaying every 1e5 steps.
+_TIME_HTERM_SLOWNOISE = (
+    "--time-input",
+    "--terminal-at-horizon",
+    "--expl-noise-decay-every",
+    "100000",
+)
+
 VARIANTS: dict[str, tuple[str, ...]] = {
     # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
     "hterm": ("--terminal-at-horizon",),
@@ -97,27 +105,14 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # TD3's noise schedule stretched by 1/UTD (the authors' decay per step meant per update),
     # tried on Env 2's oracle run, whose actor saturated at the box corners with the noise at
     # its floor after 7e3 updates, then on Env 2's LCBT run and on both of Env 3's attacked runs;
-    "time-hterm-slownoise": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--expl-noise-decay-every",
-        "100000",
-    ),
+    "time-hterm-slownoise": _TIME_HTERM_SLOWNOISE,
     # and LCBT with one count per node, as in the authors' code (an option the spec allows),
     # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
     "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
     # and, on Env 3 with the slower noise, two of the authors' public code's LCBT choices that the
     # spec allows as options: one count per node and a uniform sample from the chosen leaf.
-    "time-hterm-slownoise-nodeuniform": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--expl-noise-decay-every",
-        "100000",
-        "--counts",
-        "node",
-        "--representative",
-        "uniform",
-    ),
+    "time-hterm-slownoise-nodeuniform": _TIME_HTERM_SLOWNOISE
+    + ("--counts", "node", "--representative", "uniform"),
     # PPO's action std schedule stretched by 8 (our 10 epochs per batch against the authors' 80:
     # the floor comes after the same number of updates), tried on Env 1's LCBT seed 1, which
     # never learned the target on one side of the rod with the std at its floor from 2.5e4 steps.
@@ -130,25 +125,11 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # fifth of its start (two seeds), on Env 2's DDPG LCBT cell (two seeds; seed 1's rate stayed
     # just above a fifth at 0.1), and on Table 1's DDPG LCBT cell (three seeds; its seed 2
     # collapsed between 3e5 and 4e5 steps at 0.1).
-    "time-hterm-slownoise-utd025": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--expl-noise-decay-every",
-        "100000",
-        "--utd-ratio",
-        "0.25",
-    ),
+    "time-hterm-slownoise-utd025": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.25"),
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
-    # Half the paper's ratio, on Env 2's TD3 LCBT cell only: its attack rate ratio fell from
-    # 0.24-0.29 at 0.1 to 0.206 at 0.25; tests whether more updates take it under a fifth.
-    "time-hterm-slownoise-utd05": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--expl-noise-decay-every",
-        "100000",
-        "--utd-ratio",
-        "0.5",
-    ),
+    # Half the paper's ratio, on Env 2's TD3 LCBT cell only: its attack rate ratio stayed above a
+    # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it under.
+    "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
