@@ -137,6 +137,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -188,6 +189,11 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
+    ddpg_half = specs.pop("vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1")
+    assert (ddpg_half.seed, ddpg_half.options.count("--utd-ratio")) == (1, 1)
+    assert parse(list(ddpg_half.options)) == dataclasses.replace(
+        parse(list(env2_ddpg[1].options)), utd_ratio=0.5
+    )
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
     )

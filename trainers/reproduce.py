@@ -127,9 +127,12 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # collapsed between 3e5 and 4e5 steps at 0.1).
     "time-hterm-slownoise-utd025": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.25"),
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
-    # Half the paper's ratio, on Env 2's TD3 LCBT cell only: its attack rate ratio stayed above a
-    # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it under.
+    # Half the paper's ratio, on Env 2's TD3 LCBT cell: its attack rate ratio stayed above a
+    # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it under;
+    # then on Env 2's DDPG LCBT seed 1, whose ratio stayed just above a fifth at 0.1 (0.218) and
+    # at 0.25 (0.223) while seed 0's went under it at 0.25 (0.186).
     "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
+    "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -155,6 +158,9 @@ VARIANT_LABELS = {
     "time-hterm-slownoise-utd05": (
         "step h/H as input, value targets stop at H, noise decay 10x slower,"
         " update-to-data ratio 0.5"
+    ),
+    "time-hterm-decay-utd05": (
+        "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.5"
     ),
 }
 
@@ -220,6 +226,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", 0),
+        ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", 1),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
