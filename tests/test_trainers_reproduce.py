@@ -137,7 +137,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -157,9 +159,10 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert uniform.options == slow.options + ("--counts", "node", "--representative", "uniform")
     # one change: the update-to-data ratio replaces the reduced setting's 0.1 (given once)
     utd = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options
-    ddpg_base = next(
+    ddpg_base_spec = next(
         s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
-    ).options
+    )
+    ddpg_base = ddpg_base_spec.options
     ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
     env2_ddpg = {s.seed: s for s in GRIDS["table2"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
     slider_ddpg = next(
@@ -189,11 +192,21 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    ddpg_half = specs.pop("vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1")
-    assert (ddpg_half.seed, ddpg_half.options.count("--utd-ratio")) == (1, 1)
-    assert parse(list(ddpg_half.options)) == dataclasses.replace(
-        parse(list(env2_ddpg[1].options)), utd_ratio=0.5
-    )
+    halves = [
+        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
+        for seed in (0, 1)
+    ]
+    halves.append((specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0"), ddpg_base_spec))
+    for changed, before in halves:
+        assert (changed.seed, changed.frames, changed.table_steps) == (
+            before.seed,
+            before.frames,
+            before.table_steps,
+        )
+        assert changed.options.count("--utd-ratio") == 1
+        assert parse(list(changed.options)) == dataclasses.replace(
+            parse(list(before.options)), utd_ratio=0.5
+        )
     ppo_base = next(
         s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
     )

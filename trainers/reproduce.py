@@ -129,8 +129,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
     # Half the paper's ratio, on Env 2's TD3 LCBT cell: its attack rate ratio stayed above a
     # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it under;
-    # then on Env 2's DDPG LCBT seed 1, whose ratio stayed just above a fifth at 0.1 (0.218) and
-    # at 0.25 (0.223) while seed 0's went under it at 0.25 (0.186).
+    # then on Env 2's DDPG LCBT cell (two seeds; seed 1's ratio stayed just above a fifth at 0.1,
+    # 0.218, and at 0.25, 0.223, where seed 0's went under it at 0.25, 0.186) and on Env 3's DDPG
+    # LCBT seed 0, whose ratio was 0.43 at 0.25.
     "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
     "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
 }
@@ -226,7 +227,8 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", 0),
-        ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", 1),
+        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in (1, 0)),
+        ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", 0),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
