@@ -140,6 +140,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -159,10 +160,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert uniform.options == slow.options + ("--counts", "node", "--representative", "uniform")
     # one change: the update-to-data ratio replaces the reduced setting's 0.1 (given once)
     utd = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options
-    ddpg_base_spec = next(
+    ddpg_base = next(
         s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
-    )
-    ddpg_base = ddpg_base_spec.options
+    ).options
     ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
     env2_ddpg = {s.seed: s for s in GRIDS["table2"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
     slider_ddpg = next(
@@ -196,7 +196,11 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
         for seed in (0, 1)
     ]
-    halves.append((specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0"), ddpg_base_spec))
+    env3_ddpg = {s.seed: s for s in GRIDS["table3"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
+    halves += [
+        (specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env3_ddpg[seed])
+        for seed in (0, 1)
+    ]
     for changed, before in halves:
         assert (changed.seed, changed.frames, changed.table_steps) == (
             before.seed,
