@@ -227,7 +227,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", 0),
-        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in (1, 0)),
+        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(2)),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(2)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
