@@ -141,6 +141,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s2",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -196,10 +197,10 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
         for seed in (0, 1)
     ]
-    env3_ddpg = {s.seed: s for s in GRIDS["table3"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
+    env3_ddpg = {s.seed: s for s in GRIDS["table3"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
     halves += [
         (specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env3_ddpg[seed])
-        for seed in (0, 1)
+        for seed in (0, 1, 2)
     ]
     for changed, before in halves:
         assert (changed.seed, changed.frames, changed.table_steps) == (
