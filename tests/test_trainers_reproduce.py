@@ -139,6 +139,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s2",
@@ -193,9 +194,10 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
+    env2_ddpg3 = {s.seed: s for s in GRIDS["table2"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
     halves = [
-        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
-        for seed in (0, 1)
+        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg3[seed])
+        for seed in (0, 1, 2)
     ]
     env3_ddpg = {s.seed: s for s in GRIDS["table3"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
     halves += [
