@@ -140,6 +140,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-oumin005-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s2",
@@ -204,6 +205,15 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         (specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env3_ddpg[seed])
         for seed in (0, 1, 2)
     ]
+    # one change from the half-ratio run of the same seed: the OU noise's floor
+    floor = specs.pop("vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-oumin005-s0")
+    same = halves[0][0]
+    assert (floor.seed, floor.frames, floor.table_steps) == (0, same.frames, same.table_steps)
+    assert floor.options.count("--ou-scale-min") == 1
+    assert parse(list(same.options)).ou_scale_min == 0.1
+    assert parse(list(floor.options)) == dataclasses.replace(
+        parse(list(same.options)), ou_scale_min=0.05
+    )
     for changed, before in halves:
         assert (changed.seed, changed.frames, changed.table_steps) == (
             before.seed,

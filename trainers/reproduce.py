@@ -136,6 +136,23 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # one cell that met both targets at 0.5, given three seeds for a mean and spread).
     "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
     "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
+    # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
+    # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
+    # above a fifth at every update ratio tried, and the reading measured on TD3 is that the late
+    # attacks fall on the training noise of an agent inside the target set's slack; a lower floor
+    # tests it.
+    "time-hterm-decay-utd05-oumin005": (
+        "--time-input",
+        "--terminal-at-horizon",
+        "--ou-scale-decay",
+        "0.05",
+        "--ou-scale-decay-every",
+        "10000",
+        "--ou-scale-min",
+        "0.05",
+        "--utd-ratio",
+        "0.5",
+    ),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -164,6 +181,10 @@ VARIANT_LABELS = {
     ),
     "time-hterm-decay-utd05": (
         "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.5"
+    ),
+    "time-hterm-decay-utd05-oumin005": (
+        "step h/H as input, value targets stop at H, decaying OU noise to a floor of 0.05,"
+        " update-to-data ratio 0.5"
     ),
 }
 
@@ -230,6 +251,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", 0),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
+        ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
