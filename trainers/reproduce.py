@@ -77,6 +77,13 @@ _HTERM_DECAY = (
     "0.1",
 )
 
+
+def _with_value(options: tuple[str, ...], flag: str, value: str) -> tuple[str, ...]:
+    """``options`` with the value given after ``flag`` replaced by ``value``."""
+    at = options.index(flag) + 1
+    return options[:at] + (value,) + options[at + 1 :]
+
+
 # TD3 with h/H as input, value targets stopping at H and its noise decaying every 1e5 steps.
 _TIME_HTERM_SLOWNOISE = (
     "--time-input",
@@ -141,18 +148,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # above a fifth at every update ratio tried, and the reading measured on TD3 is that the late
     # attacks fall on the training noise of an agent inside the target set's slack; a lower floor
     # tests it.
-    "time-hterm-decay-utd05-oumin005": (
-        "--time-input",
-        "--terminal-at-horizon",
-        "--ou-scale-decay",
-        "0.05",
-        "--ou-scale-decay-every",
-        "10000",
-        "--ou-scale-min",
-        "0.05",
-        "--utd-ratio",
-        "0.5",
-    ),
+    "time-hterm-decay-utd05-oumin005": ("--time-input",)
+    + _with_value(_HTERM_DECAY, "--ou-scale-min", "0.05")
+    + ("--utd-ratio", "0.5"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
