@@ -167,7 +167,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
     ).options
     ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
-    env2_ddpg = {s.seed: s for s in GRIDS["table2"](2) if s.algo == "ddpg" and s.attack == "lcbt"}
+    env2_ddpg = {s.seed: s for s in GRIDS["table2"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
     slider_ddpg = next(
         s for s in GRIDS["table1"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 2
     )
@@ -186,6 +186,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         *(
             (specs[f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s{seed}"].options, spec.options)
             for seed, spec in sorted(env2_ddpg.items())
+            if seed < 2
         ),
         (slider_utd.options, slider_ddpg.options),
     )
@@ -195,9 +196,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    env2_ddpg3 = {s.seed: s for s in GRIDS["table2"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
     halves = [
-        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg3[seed])
+        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
         for seed in (0, 1, 2)
     ]
     env3_ddpg = {s.seed: s for s in GRIDS["table3"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
