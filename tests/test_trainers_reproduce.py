@@ -184,9 +184,11 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         (specs["vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1"].options, ddpg_base),
         (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1"].options, slow.options),
         *(
-            (specs[f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s{seed}"].options, spec.options)
-            for seed, spec in sorted(env2_ddpg.items())
-            if seed < 2
+            (
+                specs[f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s{seed}"].options,
+                env2_ddpg[seed].options,
+            )
+            for seed in (0, 1)
         ),
         (slider_utd.options, slider_ddpg.options),
     )

@@ -147,7 +147,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
     # above a fifth at every update ratio tried, and the reading measured on TD3 is that the late
     # attacks fall on the training noise of an agent inside the target set's slack; a lower floor
-    # tests it.
+    # tests it (seed 0: the last tenth's rate stayed at 0.205, as with 0.1; docs/results.md).
     "time-hterm-decay-utd05-oumin005": ("--time-input",)
     + _with_value(_HTERM_DECAY, "--ou-scale-min", "0.05")
     + ("--utd-ratio", "0.5"),
