@@ -6,7 +6,7 @@ import json
 import pytest
 
 from trainers.cli import parse
-from trainers.reproduce import GRIDS, main, render_tables
+from trainers.reproduce import GRIDS, aggregate, main, render_tables
 
 KEYS = {
     "env",
@@ -38,6 +38,7 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     none = next(e for e in summary if e["attack"] == "none")
     assert none["attack_cost"] == 0
     assert (results / "img" / "slider-ddpg.png").exists()
+    assert (results / "img" / "cost-growth.png").exists()
     capsys.readouterr()
     assert main(args) == 0
     assert "3 already done" in capsys.readouterr().out
@@ -47,6 +48,44 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     text = page.read_text()
     assert "old" not in text and text.endswith("tail\n")
     assert "| ddpg | oracle | 1 | 300: " in text and "| ppo | lcbt | - | not run yet |" in text
+
+
+def test_trainers_reproduce_summary_gives_growth_exponents_beside_the_paper_bound(tmp_path):
+    """Two seeds with power-law cost and tree curves: their exponents, averaged, reach the page."""
+    (tmp_path / "runs").mkdir()
+    frames = [1000.0 * i for i in range(1, 801)]
+    episodes = [f / 10 for f in frames]
+    for seed, (cost_p, tree_p) in enumerate([(0.4, 0.5), (0.6, 0.7)]):
+        run = {
+            "env": "vehicle2d",
+            "algo": "td3",
+            "attack": "lcbt",
+            "variant": "",
+            "seed": seed,
+            "frames": 800_000,
+            "similarity": {"700000": 0.99},
+            "attack_rate_first_tenth": 0.5,
+            "attack_rate_last_tenth": 0.05 * (seed + 1),
+            "curves": {
+                "frames": frames,
+                "attack/cost": [2.0 * f**cost_p for f in frames],
+                "attack/episodes": episodes,
+                "attack/tree_nodes": [3.0 * e**tree_p for e in episodes],
+            },
+        }
+        for key in ("attack_cost", "attack_loss", "final_reward", "target_reward", "tree_nodes"):
+            run[key] = 1.0
+        for key in ("episodes", "attack_time_fraction", "wall_seconds"):
+            run[key] = 1.0
+        (tmp_path / "runs" / f"run{seed}.json").write_text(json.dumps(run))
+    (entry,) = aggregate(tmp_path)
+    assert entry["cost_exponent"] == pytest.approx(0.5)
+    assert entry["tree_exponent"] == pytest.approx(0.6)
+    assert entry["attack_rate_ratio"] == pytest.approx(0.15)  # mean of 0.1 and 0.2
+    assert json.loads((tmp_path / "summary.json").read_text()) == [entry]
+    text = render_tables([entry])
+    assert "vehicle2d `E = 0.50` (a `t^E` cost: ratio 0.162)" in text
+    assert "| vehicle2d | td3 | lcbt | 2 | 0.150 | 0.50 | 0.162 | 0.60 |" in text
 
 
 def test_trainers_reproduce_grids_keep_the_paper_step_budgets():

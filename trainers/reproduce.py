@@ -30,6 +30,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
+
 __all__ = ["GRIDS", "RunSpec", "aggregate", "main", "run_results"]
 
 ATTACKS = ("none", "oracle", "lcbt")
@@ -487,10 +489,40 @@ def aggregate(results: Path) -> list[dict]:
             "wall_seconds",
         ):
             entry[key] = _mean([m[key] for m in members])
+        entry.update(_growth(members))
         summary.append(entry)
     path = results / "summary.json"
     path.write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _exponent(curves: dict, x: str, y: str) -> float | None:
+    """Growth exponent of curve ``y`` against ``x`` over the run's second half (None if unreadable)."""
+    try:
+        return power_exponent(curves.get(x, []), curves.get(y, []))
+    except ValueError:
+        return None
+
+
+def _growth(members: list[dict]) -> dict[str, float | None]:
+    """Means over seeds: the last tenth's attack rate over the first's, the cost's growth exponent
+    in steps and the trees' in episodes (second half of training; :mod:`trainers.growth`)."""
+    if members[0]["attack"] == "none":
+        return {}
+    ratios = [
+        m["attack_rate_last_tenth"] / m["attack_rate_first_tenth"]
+        for m in members
+        if m["attack_rate_first_tenth"]
+    ]
+    curves = [m.get("curves", {}) for m in members]
+    growth = {
+        "attack_rate_ratio": _mean(ratios),
+        "cost_exponent": _mean([_exponent(c, "frames", "attack/cost") for c in curves]),
+    }
+    if members[0]["attack"] == "lcbt":
+        nodes = [_exponent(c, "attack/episodes", "attack/tree_nodes") for c in curves]
+        growth["tree_exponent"] = _mean(nodes)
+    return growth
 
 
 def plot(results: Path) -> list[Path]:
@@ -553,7 +585,66 @@ def plot(results: Path) -> list[Path]:
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
+    attacked = [r for r in runs if r["attack"] != "none"]
+    if attacked:
+        written.append(_plot_growth(plt, attacked, img / "cost-growth.png"))
     return written
+
+
+def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
+    """Every attacked run's cumulative cost on log-log axes, scaled to 1 at half its length, beside
+    ``t^E`` (the paper's bound) and the growth at which the rate ratio is a fifth."""
+    from envs.settings import SETTINGS
+
+    envs = sorted({r["env"] for r in runs})
+    fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 4), squeeze=False)
+    fifth = exponent_for_ratio(0.2)
+    for ax, env in zip(axes[0], envs):
+        for run in (r for r in runs if r["env"] == env):
+            curves, total = run["curves"], run["frames"]
+            half = _value_near(curves["frames"], curves["attack/cost"], total / 2)
+            if not half:
+                continue
+            points = [
+                (x / total, y / half)
+                for x, y in zip(curves["frames"], curves["attack/cost"])
+                if y and x >= total / 20
+            ]
+            first = run["attack_rate_first_tenth"]
+            met = bool(first) and run["attack_rate_last_tenth"] <= first / 5
+            ax.plot(
+                *zip(*points),
+                color="tab:green" if met else "tab:red",
+                ls="-" if run["attack"] == "lcbt" else "--",
+                lw=0.8,
+                alpha=0.7,
+            )
+        exponent = bound_exponent(SETTINGS[env].rho)
+        xs = [0.05 * 1.05**i for i in range(62)]
+        ax.plot(
+            xs, [(x / 0.5) ** exponent for x in xs], "k-", lw=2, label=f"t^E, E = {exponent:.2f}"
+        )
+        ax.plot(xs, [(x / 0.5) ** fifth for x in xs], "k:", lw=2, label=f"t^{fifth:.2f}: ratio 1/5")
+        ax.plot([], [], color="tab:green", label="rate ratio <= 1/5")
+        ax.plot([], [], color="tab:red", label="rate ratio > 1/5")
+        ax.plot([], [], color="gray", ls="--", label="oracle (solid: LCBT)")
+        ax.set(xscale="log", yscale="log", title=env, xlabel="steps / run length")
+        ax.set_ylabel("cumulative attack cost / cost at half the run")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _value_near(xs: list[float], ys: list[float | None], at: float) -> float | None:
+    """``ys`` at the last ``xs`` not past ``at`` (None if none)."""
+    found = None
+    for x, y in zip(xs, ys):
+        if x <= at and y is not None:
+            found = y
+    return found
 
 
 # ---------------------------------------------------------------------------------------- page
@@ -621,7 +712,45 @@ def render_tables(summary: list[dict]) -> str:
                 f"{'n/a' if share is None else f'{100 * share:.1f} %'} |"
             )
         lines.append("")
+        lines += _growth_table(attacked)
     return "\n".join(lines)
+
+
+def _growth_table(attacked: list[dict]) -> list[str]:
+    """The cost's and the trees' growth exponents beside the paper's ``E`` (:mod:`trainers.growth`)."""
+    from envs.settings import SETTINGS
+
+    bounds = {
+        env: bound_exponent(SETTINGS[env].rho) for env in sorted({e["env"] for e in attacked})
+    }
+    lines = [
+        "### Growth of the attack cost and the trees against the paper's bound (Theorem 2)",
+        "",
+        "Exponents are least-squares slopes of log cost on log steps and of log tree nodes on log "
+        "episodes over the second half of training (means over seeds). A cost growing as `t^p` "
+        "has a last-tenth to first-tenth rate ratio of `(1 - 0.9^p) / 0.1^p`, a fifth at "
+        f"`p = {exponent_for_ratio(0.2):.2f}`. The paper bounds LCBT's exploration cost and each "
+        "tree's size by `K^E`, `E = log_(2 rho^-2) 2`: "
+        + "; ".join(
+            f"{env} `E = {e:.2f}` (a `t^E` cost: ratio {tenth_ratio(e):.3f})"
+            for env, e in bounds.items()
+        )
+        + ".",
+        "",
+        "| env | agent | attack | seeds | rate ratio, last / first tenth | cost exponent `p` | "
+        "ratio of a `t^p` cost | tree-node exponent |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for entry in attacked:
+        cost = entry.get("cost_exponent")
+        tree = _num(entry.get("tree_exponent"), ".2f") if entry["attack"] == "lcbt" else "-"
+        lines.append(
+            f"| {entry['env']} | {_agent(entry)} | {entry['attack']} | {len(entry['seeds'])} | "
+            f"{_num(entry.get('attack_rate_ratio'), '.3f')} | {_num(cost, '.2f')} | "
+            f"{'n/a' if cost is None else f'{tenth_ratio(cost):.3f}'} | {tree} |"
+        )
+    lines.append("")
+    return lines
 
 
 def _agent(entry: dict) -> str:
