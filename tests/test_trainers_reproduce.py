@@ -177,6 +177,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
@@ -238,8 +239,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    second = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1"]
-    assert (second.seed, second.options) == (1, half)
+    for seed in (1, 2):  # the cell's other seeds, the same options
+        other = specs[f"vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s{seed}"]
+        assert (other.seed, other.options) == (seed, half)
     halves = [
         (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
         for seed in (0, 1, 2)

@@ -137,7 +137,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-slownoise-utd025": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.25"),
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
     # Half the paper's ratio, on Env 2's TD3 LCBT cell: its attack rate ratio stayed above a
-    # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it under (seed 0: 0.244; then seed 1);
+    # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it
+    # under (seed 0: 0.244, missed; then seeds 1 and 2 for a mean and spread);
     # then on Env 2's DDPG LCBT cell (seeds 0 and 1; seed 1's ratio stayed just above a fifth at
     # 0.1, 0.218, and at 0.25, 0.223, where seed 0's went under it at 0.25, 0.186; then seed 2,
     # whose checkpoint benchmarks/agent_deviations.py reads for the slack reading measured on TD3)
@@ -249,7 +250,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
-        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(2)),
+        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
