@@ -177,7 +177,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
@@ -239,9 +239,14 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    for seed in (1, 2):  # the cell's other seeds, the same options
-        other = specs[f"vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s{seed}"]
-        assert (other.seed, other.options) == (seed, half)
+    second = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1"]
+    assert (second.seed, second.options) == (1, half)
+    # one change from seed 0's run: trained for the paper's total steps, also reported there
+    longer = specs.pop("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0")
+    shorter = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"]
+    assert (longer.seed, longer.options) == (0, shorter.options)
+    assert (shorter.frames, longer.frames) == (800_000, 1_000_000)
+    assert longer.table_steps == (*shorter.table_steps, 1_000_000)
     halves = [
         (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
         for seed in (0, 1, 2)

@@ -138,13 +138,18 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
     # Half the paper's ratio, on Env 2's TD3 LCBT cell: its attack rate ratio stayed above a
     # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it
-    # under (seed 0: 0.244, missed; then seeds 1 and 2 for a mean and spread);
+    # under (seed 0: 0.244, missed; then seed 1);
     # then on Env 2's DDPG LCBT cell (seeds 0 and 1; seed 1's ratio stayed just above a fifth at
     # 0.1, 0.218, and at 0.25, 0.223, where seed 0's went under it at 0.25, 0.186; then seed 2,
     # whose checkpoint benchmarks/agent_deviations.py reads for the slack reading measured on TD3)
     # and on Env 3's DDPG LCBT cell (seed 0, whose ratio was 0.43 at 0.25, then seeds 1 and 2: the
     # one cell that met both targets at 0.5, given three seeds for a mean and spread).
     "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
+    # The same, trained for the paper's total of 1e6 steps (Appendix J; ``total_steps`` in
+    # envs/settings.py) instead of stopping at the table's last step, 8e5: Env 2's TD3 LCBT attack
+    # rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196, 0.179,
+    # 0.157 over the last three), and the issue's target reads the last tenth of training.
+    "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
     "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
     # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
@@ -156,6 +161,9 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     + ("--utd-ratio", "0.5"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
+
+FULL_BUDGET = frozenset({"time-hterm-slownoise-utd05-1e6"})
+"""Variants trained for the env's total steps (``total_steps``), not to the table's last step."""
 
 VARIANT_LABELS = {
     "hterm": "value targets stop at H",
@@ -186,6 +194,10 @@ VARIANT_LABELS = {
     "time-hterm-decay-utd05-oumin005": (
         "step h/H as input, value targets stop at H, decaying OU noise to a floor of 0.05,"
         " update-to-data ratio 0.5"
+    ),
+    "time-hterm-slownoise-utd05-1e6": (
+        "step h/H as input, value targets stop at H, noise decay 10x slower,"
+        " update-to-data ratio 0.5, trained for the paper's 1e6 steps"
     ),
 }
 
@@ -233,6 +245,8 @@ def _table_budget(env: str) -> tuple[int, tuple[int, ...]]:
 
 def _explore() -> list[RunSpec]:
     """One run per tested change on a failed cell, at its table's budget (not part of a table)."""
+    from envs.settings import SETTINGS
+
     picks = (  # env, algo, attack, variant, seed
         ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 1),
@@ -250,7 +264,8 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
-        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
+        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(2)),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05-1e6", 0),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
@@ -264,6 +279,9 @@ def _explore() -> list[RunSpec]:
     specs = []
     for env, algo, attack, variant, seed in picks:
         frames, table_steps = _table_budget(env)
+        if variant in FULL_BUDGET:
+            frames = SETTINGS[env].total_steps
+            table_steps = (*table_steps, frames)
         grid = _grid([(env, algo)], frames, table_steps, seed + 1, variants={algo: variant})
         specs += [s for s in grid if s.attack == attack and s.seed == seed]
     return specs
