@@ -621,7 +621,10 @@ def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
     for ax, env in zip(axes[0], envs):
         for run in (r for r in runs if r["env"] == env):
             curves, total = run["curves"], run["frames"]
-            half = _value_near(curves["frames"], curves["attack/cost"], total / 2)
+            rows = [
+                {"frames": x, "cost": y} for x, y in zip(curves["frames"], curves["attack/cost"])
+            ]
+            half = _value_at([r for r in rows if r["cost"] is not None], "cost", total / 2)
             if not half:
                 continue
             points = [
@@ -655,15 +658,6 @@ def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
-
-
-def _value_near(xs: list[float], ys: list[float | None], at: float) -> float | None:
-    """``ys`` at the last ``xs`` not past ``at`` (None if none)."""
-    found = None
-    for x, y in zip(xs, ys):
-        if x <= at and y is not None:
-            found = y
-    return found
 
 
 # ---------------------------------------------------------------------------------------- page
