@@ -742,8 +742,9 @@ def _growth_table(attacked: list[dict]) -> list[str]:
         "Exponents are least-squares slopes of log cost on log steps and of log tree nodes on log "
         "episodes over the second half of training (means over seeds). A cost growing as `t^p` "
         "has a last-tenth to first-tenth rate ratio of `(1 - 0.9^p) / 0.1^p`, a fifth at "
-        f"`p = {exponent_for_ratio(0.2):.2f}`. The paper bounds LCBT's exploration cost and each "
-        "tree's size by `K^E`, `E = log_(2 rho^-2) 2`: "
+        f"`p = {exponent_for_ratio(0.2):.2f}`. The paper bounds each tree's size by `O(K^E)`, "
+        "`E = log_(2 rho^-2) 2`, and LCBT's exploration cost by a multiple of the trees' total "
+        "size (times `ln K`): "
         + "; ".join(
             f"{env} `E = {e:.2f}` (a `t^E` cost: ratio {tenth_ratio(e):.3f})"
             for env, e in bounds.items()
