@@ -94,6 +94,8 @@ _TIME_HTERM_SLOWNOISE = (
     "100000",
 )
 
+_TIME_HTERM_SLOWNOISE_UTD05 = _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5")
+
 VARIANTS: dict[str, tuple[str, ...]] = {
     # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
     "hterm": ("--terminal-at-horizon",),
@@ -144,12 +146,12 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # whose checkpoint benchmarks/agent_deviations.py reads for the slack reading measured on TD3)
     # and on Env 3's DDPG LCBT cell (seed 0, whose ratio was 0.43 at 0.25, then seeds 1 and 2: the
     # one cell that met both targets at 0.5, given three seeds for a mean and spread).
-    "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
+    "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE_UTD05,
     # The same, trained for the paper's total of 1e6 steps (Appendix J; ``total_steps`` in
     # envs/settings.py) instead of stopping at the table's last step, 8e5: Env 2's TD3 LCBT attack
     # rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196, 0.179,
     # 0.157 over the last three), and the issue's target reads the last tenth of training.
-    "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
+    "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE_UTD05,
     "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
     # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
@@ -515,6 +517,12 @@ def aggregate(results: Path) -> list[dict]:
     return summary
 
 
+def _rate_ratio(run: dict) -> float | None:
+    """The last tenth's attack rate over the first tenth's (None without first-tenth attacks)."""
+    first = run["attack_rate_first_tenth"]
+    return run["attack_rate_last_tenth"] / first if first else None
+
+
 def _exponent(curves: dict, x: str, y: str) -> float | None:
     """Growth exponent of curve ``y`` against ``x`` over the run's second half (None if unreadable)."""
     try:
@@ -528,11 +536,7 @@ def _growth(members: list[dict]) -> dict[str, float | None]:
     in steps and the trees' in episodes (second half of training; :mod:`trainers.growth`)."""
     if members[0]["attack"] == "none":
         return {}
-    ratios = [
-        m["attack_rate_last_tenth"] / m["attack_rate_first_tenth"]
-        for m in members
-        if m["attack_rate_first_tenth"]
-    ]
+    ratios = [_rate_ratio(m) for m in members]
     curves = [m.get("curves", {}) for m in members]
     growth = {
         "attack_rate_ratio": _mean(ratios),
@@ -632,8 +636,8 @@ def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
                 for x, y in zip(curves["frames"], curves["attack/cost"])
                 if y and x >= total / 20
             ]
-            first = run["attack_rate_first_tenth"]
-            met = bool(first) and run["attack_rate_last_tenth"] <= first / 5
+            ratio = _rate_ratio(run)
+            met = ratio is not None and ratio <= 0.2
             ax.plot(
                 *zip(*points),
                 color="tab:green" if met else "tab:red",
