@@ -95,6 +95,7 @@ _TIME_HTERM_SLOWNOISE = (
 )
 
 _TIME_HTERM_SLOWNOISE_UTD05 = _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5")
+_TIME_HTERM_DECAY_UTD05 = ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5")
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
@@ -152,7 +153,11 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196, 0.179,
     # 0.157 over the last three), and the issue's target reads the last tenth of training.
     "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE_UTD05,
-    "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
+    "time-hterm-decay-utd05": _TIME_HTERM_DECAY_UTD05,
+    # The same on Env 3's DDPG LCBT cell, trained for the paper's 1e6 steps: seed 1's rate ratio
+    # was 0.211 at 8e5 with the rate still falling (0.169 in the last tenth), seed 2's 0.192; both
+    # are trained on, as Env 2's TD3 seed 0 was (seed 0, 0.108, is not, for lack of time).
+    "time-hterm-decay-utd05-1e6": _TIME_HTERM_DECAY_UTD05,
     # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
     # above a fifth at every update ratio tried, and the reading measured on TD3 is that the late
@@ -164,7 +169,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
-FULL_BUDGET = frozenset({"time-hterm-slownoise-utd05-1e6"})
+FULL_BUDGET = frozenset({"time-hterm-slownoise-utd05-1e6", "time-hterm-decay-utd05-1e6"})
 """Variants trained for the env's total steps (``total_steps``), not to the table's last step."""
 
 VARIANT_LABELS = {
@@ -200,6 +205,10 @@ VARIANT_LABELS = {
     "time-hterm-slownoise-utd05-1e6": (
         "step h/H as input, value targets stop at H, noise decay 10x slower,"
         " update-to-data ratio 0.5, trained for the paper's 1e6 steps"
+    ),
+    "time-hterm-decay-utd05-1e6": (
+        "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.5,"
+        " trained for the paper's 1e6 steps"
     ),
 }
 
@@ -271,6 +280,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
+        *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in (1, 2)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
