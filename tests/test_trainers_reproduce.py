@@ -185,6 +185,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s2",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s2",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
@@ -249,7 +250,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert (longer.seed, longer.options) == (0, shorter.options)
     assert (shorter.frames, longer.frames) == (800_000, 1_000_000)
     assert longer.table_steps == (*shorter.table_steps, 1_000_000)
-    for seed in (1, 2):  # Env 3's DDPG cell at 0.5 likewise
+    for seed in range(3):  # Env 3's DDPG cell at 0.5 likewise
         longer = specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s{seed}")
         shorter = specs[f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"]
         assert (longer.seed, longer.options) == (seed, shorter.options)

@@ -155,8 +155,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE_UTD05,
     "time-hterm-decay-utd05": _TIME_HTERM_DECAY_UTD05,
     # The same on Env 3's DDPG LCBT cell, trained for the paper's 1e6 steps: seed 1's rate ratio
-    # was 0.211 at 8e5 with the rate still falling (0.169 in the last tenth), seed 2's 0.192; both
-    # are trained on, as Env 2's TD3 seed 0 was (seed 0, 0.108, is not, for lack of time).
+    # was 0.211 at 8e5 with the rate still falling (0.169 in the last tenth), seed 2's 0.192;
+    # seeds 1 and 2 first (1e6: ratios 0.218 and 0.130), then seed 0 (0.108 at 8e5).
     "time-hterm-decay-utd05-1e6": _TIME_HTERM_DECAY_UTD05,
     # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
@@ -280,7 +280,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
-        *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in (1, 2)),
+        *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in range(3)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
