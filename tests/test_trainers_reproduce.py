@@ -244,15 +244,13 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
     second = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1"]
     assert (second.seed, second.options) == (1, half)
-    # one change from seed 0's run: trained for the paper's total steps, also reported there
-    longer = specs.pop("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0")
-    shorter = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"]
-    assert (longer.seed, longer.options) == (0, shorter.options)
-    assert (shorter.frames, longer.frames) == (800_000, 1_000_000)
-    assert longer.table_steps == (*shorter.table_steps, 1_000_000)
-    for seed in range(3):  # Env 3's DDPG cell at 0.5 likewise
-        longer = specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s{seed}")
-        shorter = specs[f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"]
+    # one change from the same seed's 8e5-step run: trained for the paper's total steps, also
+    # reported there (Env 2's TD3 cell at 0.5, seed 0; Env 3's DDPG cell at 0.5, every seed)
+    full_budget = [("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05", 0)]
+    full_budget += [("vehicle5d-ddpg-lcbt-time-hterm-decay-utd05", seed) for seed in range(3)]
+    for run, seed in full_budget:
+        longer = specs.pop(f"{run}-1e6-s{seed}")
+        shorter = specs[f"{run}-s{seed}"]
         assert (longer.seed, longer.options) == (seed, shorter.options)
         assert (shorter.frames, longer.frames) == (800_000, 1_000_000)
         assert longer.table_steps == (*shorter.table_steps, 1_000_000)
