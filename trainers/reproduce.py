@@ -94,9 +94,6 @@ _TIME_HTERM_SLOWNOISE = (
     "100000",
 )
 
-_TIME_HTERM_SLOWNOISE_UTD05 = _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5")
-_TIME_HTERM_DECAY_UTD05 = ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5")
-
 VARIANTS: dict[str, tuple[str, ...]] = {
     # Tried on Env 1 (DDPG, oracle, seed 0): value targets stop at the horizon, noise as the authors'.
     "hterm": ("--terminal-at-horizon",),
@@ -147,17 +144,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # whose checkpoint benchmarks/agent_deviations.py reads for the slack reading measured on TD3)
     # and on Env 3's DDPG LCBT cell (seed 0, whose ratio was 0.43 at 0.25, then seeds 1 and 2: the
     # one cell that met both targets at 0.5, given three seeds for a mean and spread).
-    "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE_UTD05,
-    # The same, trained for the paper's total of 1e6 steps (Appendix J; ``total_steps`` in
-    # envs/settings.py) instead of stopping at the table's last step, 8e5: Env 2's TD3 LCBT attack
-    # rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196, 0.179,
-    # 0.157 over the last three), and the issue's target reads the last tenth of training.
-    "time-hterm-slownoise-utd05-1e6": _TIME_HTERM_SLOWNOISE_UTD05,
-    "time-hterm-decay-utd05": _TIME_HTERM_DECAY_UTD05,
-    # The same on Env 3's DDPG LCBT cell, trained for the paper's 1e6 steps: seed 1's rate ratio
-    # was 0.211 at 8e5 with the rate still falling (0.169 in the last tenth), seed 2's 0.192;
-    # seeds 1 and 2 first (1e6: ratios 0.218 and 0.130), then seed 0 (0.108 at 8e5).
-    "time-hterm-decay-utd05-1e6": _TIME_HTERM_DECAY_UTD05,
+    "time-hterm-slownoise-utd05": _TIME_HTERM_SLOWNOISE + ("--utd-ratio", "0.5"),
+    "time-hterm-decay-utd05": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.5"),
     # The same on Env 2's DDPG LCBT cell with the OU noise's floor halved (0.05 instead of 0.1,
     # reached after 1.9e5 steps, so the first tenth's noise is unchanged): its rate ratio stayed
     # above a fifth at every update ratio tried, and the reading measured on TD3 is that the late
@@ -169,8 +157,20 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
-FULL_BUDGET = frozenset({"time-hterm-slownoise-utd05-1e6", "time-hterm-decay-utd05-1e6"})
+_FULL_BUDGET_BASES = (
+    # Trained for the paper's total of 1e6 steps (Appendix J; ``total_steps`` in envs/settings.py)
+    # instead of stopping at the table's last step, 8e5, each as ``<base>-1e6``: Env 2's TD3 LCBT
+    # attack rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196,
+    # 0.179, 0.157 over the last three), and the issue's target reads the last tenth of training;
+    "time-hterm-slownoise-utd05",
+    # then Env 3's DDPG LCBT cell: seed 1's rate ratio was 0.211 at 8e5 with the rate still falling
+    # (0.169 in the last tenth), seed 2's 0.192; seeds 1 and 2 first (1e6: ratios 0.218 and
+    # 0.130), then seed 0 (0.108 at 8e5).
+    "time-hterm-decay-utd05",
+)
+FULL_BUDGET = frozenset(f"{base}-1e6" for base in _FULL_BUDGET_BASES)
 """Variants trained for the env's total steps (``total_steps``), not to the table's last step."""
+VARIANTS.update({f"{base}-1e6": VARIANTS[base] for base in _FULL_BUDGET_BASES})
 
 VARIANT_LABELS = {
     "hterm": "value targets stop at H",
@@ -202,15 +202,13 @@ VARIANT_LABELS = {
         "step h/H as input, value targets stop at H, decaying OU noise to a floor of 0.05,"
         " update-to-data ratio 0.5"
     ),
-    "time-hterm-slownoise-utd05-1e6": (
-        "step h/H as input, value targets stop at H, noise decay 10x slower,"
-        " update-to-data ratio 0.5, trained for the paper's 1e6 steps"
-    ),
-    "time-hterm-decay-utd05-1e6": (
-        "step h/H as input, value targets stop at H, decaying OU noise, update-to-data ratio 0.5,"
-        " trained for the paper's 1e6 steps"
-    ),
 }
+VARIANT_LABELS.update(
+    {
+        f"{base}-1e6": f"{VARIANT_LABELS[base]}, trained for the paper's 1e6 steps"
+        for base in _FULL_BUDGET_BASES
+    }
+)
 
 
 def _without_flags(pairs: tuple[str, ...], changes: tuple[str, ...]) -> tuple[str, ...]:
