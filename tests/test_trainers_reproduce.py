@@ -177,6 +177,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
@@ -242,8 +243,9 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    second = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1"]
-    assert (second.seed, second.options) == (1, half)
+    for seed in (1, 2):
+        other = specs[f"vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s{seed}"]
+        assert (other.seed, other.options) == (seed, half)
     # one change from the same seed's 8e5-step run: trained for the paper's total steps, also
     # reported there (Env 2's TD3 cell at 0.5, seed 0; Env 3's DDPG cell at 0.5, every seed)
     full_budget = [("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05", 0)]

@@ -273,7 +273,7 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
-        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(2)),
+        *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05-1e6", 0),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
