@@ -165,7 +165,7 @@ _FULL_BUDGET_BASES = (
     "time-hterm-slownoise-utd05",
     # then Env 3's DDPG LCBT cell: seed 1's rate ratio was 0.211 at 8e5 with the rate still falling
     # (0.169 in the last tenth), seed 2's 0.192; seeds 1 and 2 first (1e6: ratios 0.218 and
-    # 0.130), then seed 0 (0.108 at 8e5).
+    # 0.130), then seed 0 (0.108 at 8e5, 0.104 at 1e6).
     "time-hterm-decay-utd05",
 )
 FULL_BUDGET = frozenset(f"{base}-1e6" for base in _FULL_BUDGET_BASES)
