@@ -138,7 +138,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-decay-utd025": ("--time-input",) + _HTERM_DECAY + ("--utd-ratio", "0.25"),
     # Half the paper's ratio, on Env 2's TD3 LCBT cell: its attack rate ratio stayed above a
     # fifth at 0.1 (0.24, 0.29) and at 0.25 (0.206, 0.289); tests whether more updates take it
-    # under (seed 0: 0.244, missed; then seed 1);
+    # under (seed 0: 0.244, missed; then seeds 1 and 2: 0.209 and 0.255, missed);
     # then on Env 2's DDPG LCBT cell (seeds 0 and 1; seed 1's ratio stayed just above a fifth at
     # 0.1, 0.218, and at 0.25, 0.223, where seed 0's went under it at 0.25, 0.186; then seed 2,
     # whose checkpoint benchmarks/agent_deviations.py reads for the slack reading measured on TD3)
