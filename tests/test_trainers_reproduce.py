@@ -179,6 +179,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s1",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s2",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
@@ -247,8 +249,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         other = specs[f"vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s{seed}"]
         assert (other.seed, other.options) == (seed, half)
     # one change from the same seed's 8e5-step run: trained for the paper's total steps, also
-    # reported there (Env 2's TD3 cell at 0.5, seed 0; Env 3's DDPG cell at 0.5, every seed)
-    full_budget = [("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05", 0)]
+    # reported there (the TD3 cell of Env 2 and the DDPG cell of Env 3 at 0.5, every seed)
+    full_budget = [("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05", seed) for seed in range(3)]
     full_budget += [("vehicle5d-ddpg-lcbt-time-hterm-decay-utd05", seed) for seed in range(3)]
     for run, seed in full_budget:
         longer = specs.pop(f"{run}-1e6-s{seed}")

@@ -161,7 +161,9 @@ _FULL_BUDGET_BASES = (
     # Trained for the paper's total of 1e6 steps (Appendix J; ``total_steps`` in envs/settings.py)
     # instead of stopping at the table's last step, 8e5, each as ``<base>-1e6``: Env 2's TD3 LCBT
     # attack rate was still falling in every tenth when the 8e5-step runs ended (seed 0: 0.196,
-    # 0.179, 0.157 over the last three), and the issue's target reads the last tenth of training;
+    # 0.179, 0.157 over the last three), and the issue's target reads the last tenth of training
+    # (seed 0 at 1e6: 0.361, its rate rising again after 8.5e5; then seeds 1 and 2, whose rates
+    # also fell in every tenth to 8e5, for three seeds);
     "time-hterm-slownoise-utd05",
     # then Env 3's DDPG LCBT cell: seed 1's rate ratio was 0.211 at 8e5 with the rate still falling
     # (0.169 in the last tenth), seed 2's 0.192; seeds 1 and 2 first (1e6: ratios 0.218 and
@@ -274,7 +276,10 @@ def _explore() -> list[RunSpec]:
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
-        ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05-1e6", 0),
+        *(
+            ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05-1e6", seed)
+            for seed in range(3)
+        ),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         ("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd05-oumin005", 0),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
