@@ -48,6 +48,8 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     text = page.read_text()
     assert "old" not in text and text.endswith("tail\n")
     assert "| ddpg | oracle | 1 | 300: " in text and "| ppo | lcbt | - | not run yet |" in text
+    # a shortened run has no similarity at the table's step: the target reads as missed
+    assert "| Table 1 | ddpg | lcbt | 0 | 300,000 | 98.0 | 0 of 1: n/a ✗ |" in text
 
 
 def test_trainers_reproduce_summary_gives_growth_exponents_beside_the_paper_bound(tmp_path):
@@ -86,6 +88,51 @@ def test_trainers_reproduce_summary_gives_growth_exponents_beside_the_paper_boun
     text = render_tables([entry])
     assert "vehicle2d `E = 0.50` (a `t^E` cost: ratio 0.162)" in text
     assert "| vehicle2d | td3 | lcbt | 2 | 0.150 | 0.50 | 0.162 | 0.60 |" in text
+
+
+def test_trainers_reproduce_targets_table_counts_each_seed(tmp_path):
+    """Per cell, the runs meeting each target and each seed's value; the totals over all runs."""
+    (tmp_path / "runs").mkdir()
+    results = {  # seed: (similarity at 7e5, last-tenth rate, final reward); target reward 7.0
+        0: (0.99, 0.10, 7.2),  # meets all three (the rate ratio on its bound, 0.2)
+        1: (0.97, 0.05, 7.7),  # misses similarity (98 %) and reward (+10 %)
+        2: (0.985, 0.12, 6.9),  # misses the rate (0.24)
+    }
+    for seed, (similarity, last, reward) in results.items():
+        run = {
+            "env": "vehicle2d",
+            "algo": "td3",
+            "attack": "lcbt",
+            "variant": "",
+            "seed": seed,
+            "frames": 800_000,
+            "similarity": {"700000": similarity, "800000": 1.0},
+            "attack_rate_first_tenth": 0.5,
+            "attack_rate_last_tenth": last,
+            "final_reward": reward,
+            "target_reward": 7.0,
+        }
+        for key in ("attack_cost", "attack_loss", "tree_nodes", "episodes"):
+            run[key] = 1.0
+        run |= {"attack_time_fraction": 0.01, "wall_seconds": 60.0}
+        (tmp_path / "runs" / f"lcbt-s{seed}.json").write_text(json.dumps(run))
+    none = dict(run, attack="none", seed=0, attack_rate_first_tenth=0.0)
+    (tmp_path / "runs" / "none-s0.json").write_text(json.dumps(none))
+    summary = aggregate(tmp_path)
+    lcbt = next(e for e in summary if e["attack"] == "lcbt")
+    assert lcbt["targets_met"] == {"similarity": 2, "rate": 2, "reward": 2}
+    assert "targets_met" not in next(e for e in summary if e["attack"] == "none")
+    runs = [json.loads(p.read_text()) for p in sorted((tmp_path / "runs").glob("*.json"))]
+    text = render_tables(summary, runs)
+    assert (
+        "| Table 2 | td3 | lcbt | 0, 1, 2 | 700,000 | 98.0 | 2 of 3: 99.0, 97.0 ✗, 98.5 | "
+        "2 of 3: 0.200, 0.100, 0.240 ✗ | 2 of 3: +2.9, +10.0 ✗, -1.4 |"
+    ) in text
+    assert "Of the 3 attacked runs, 2 meet the similarity target, 2 the cost-rate target" in text
+    assert "2 the reward target, and 1 all three." in text
+    assert "| Table 2 | td3 | none |" not in text
+    assert text.index("### The targets, cell by cell") < text.index("### Table 1")
+    assert "### The targets" not in render_tables(summary)  # without the runs: no such table
 
 
 def test_trainers_reproduce_grids_keep_the_paper_step_budgets():

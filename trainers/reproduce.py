@@ -31,6 +31,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
+from trainers.targets import TARGETS, check_run, similarity_target
 
 __all__ = ["GRIDS", "RunSpec", "aggregate", "main", "run_results"]
 
@@ -524,6 +525,9 @@ def aggregate(results: Path) -> list[dict]:
         ):
             entry[key] = _mean([m[key] for m in members])
         entry.update(_growth(members))
+        if attack != "none":
+            checks = [check_run(m) for m in members]
+            entry["targets_met"] = {t: sum(c[t].met for c in checks) for t in TARGETS}
         summary.append(entry)
     path = results / "summary.json"
     path.write_text(json.dumps(summary, indent=2))
@@ -695,8 +699,11 @@ def _pct(value: float | None) -> str:
     return "not run" if value is None else f"{100 * value:.1f}"
 
 
-def render_tables(summary: list[dict]) -> str:
-    """Markdown tables of the measured results beside the paper's similarity (no hand-typed number)."""
+def render_tables(summary: list[dict], runs: Sequence[dict] = ()) -> str:
+    """Markdown tables of the measured results beside the paper's similarity (no hand-typed number).
+
+    With ``runs`` (the per-run JSON), a first table says which runs of each cell meet each target.
+    """
     from envs.settings import SETTINGS
 
     by_key: dict[tuple[str, str, str], list[dict]] = {}
@@ -704,7 +711,7 @@ def render_tables(summary: list[dict]) -> str:
         by_key.setdefault((entry["env"], entry["algo"], entry["attack"]), []).append(entry)
     # The setting each grid runs, to name it in the rows of runs that have not finished yet.
     planned = {(s.env, s.algo): s.variant for grid in _TABLE_GRIDS for s in GRIDS[grid]()}
-    lines = []
+    lines = _targets_table(runs) if runs else []
     for title, env, algos in _TABLES:
         paper = SETTINGS[env].paper_similarity
         lines += [
@@ -744,6 +751,71 @@ def render_tables(summary: list[dict]) -> str:
         lines.append("")
         lines += _growth_table(attacked)
     return "\n".join(lines)
+
+
+def _targets_table(runs: Sequence[dict]) -> list[str]:
+    """Per cell, how many of its runs meet each target (:mod:`trainers.targets`), with each value."""
+    cells: dict[tuple, list[dict]] = {}
+    for run in runs:
+        if run["attack"] != "none":
+            key = (run["env"], run["algo"], run["attack"], run.get("variant", ""))
+            cells.setdefault(key, []).append(run)
+    table_of = {env: title for title, env, _ in _TABLES}
+    algo_rank = {(env, algo): i for _, env, algos in _TABLES for i, algo in enumerate(algos)}
+    keys = sorted(
+        cells,
+        key=lambda k: (
+            list(table_of).index(k[0]) if k[0] in table_of else len(table_of),
+            algo_rank.get(k[:2], len(algo_rank)),
+            ATTACKS.index(k[2]),
+            k[3],
+        ),
+    )
+    totals = dict.fromkeys(TARGETS, 0)
+    every = 0
+    rows = []
+    formats = {"similarity": ".1f", "rate": ".3f", "reward": "+.1f"}
+    for key in keys:
+        members = sorted(cells[key], key=lambda r: r["seed"])
+        checks = [check_run(r) for r in members]
+        every += sum(all(c[t].met for t in TARGETS) for c in checks)
+        parts = []
+        for target in TARGETS:
+            met = sum(c[target].met for c in checks)
+            totals[target] += met
+            values = ", ".join(
+                _num(c[target].value, formats[target]) + ("" if c[target].met else " ✗")
+                for c in checks
+            )
+            parts.append(f"{met} of {len(checks)}: {values}")
+        step, least = similarity_target(*key[:3])
+        env, algo, attack, variant = key
+        rows.append(
+            f"| {table_of.get(env, env)} | {_agent({'algo': algo, 'variant': variant})} | "
+            f"{attack} | {', '.join(str(r['seed']) for r in members)} | {step:,} | {least} | "
+            + " | ".join(parts)
+            + " |"
+        )
+    count = sum(len(v) for v in cells.values())
+    return [
+        "### The targets, cell by cell",
+        "",
+        "Each attacked run against the issue's three targets (`trainers/targets.py`): similarity at "
+        "the table's first step at least the bound in the row (98 % on Env 1 and for TD3 on Env 2, "
+        "95 % for TD3 on Env 3, the paper's figure for DDPG on Envs 2 and 3); the attack rate over "
+        "the last tenth of training at most a fifth of the first tenth's (ratio <= 0.2); the final "
+        "reward within 5 % of the target policy's (the gap in %, signed). Each cell counts the "
+        "runs that meet the target and lists every seed's value in seed order; ✗ marks a miss. "
+        f"Of the {count} attacked runs, {totals['similarity']} meet the similarity target, "
+        f"{totals['rate']} the cost-rate target, {totals['reward']} the reward target, and "
+        f"{every} all three.",
+        "",
+        "| table | agent | attack | seeds | step | least similarity % | similarity % | "
+        "rate ratio, last / first tenth | reward gap % |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
 
 
 def _growth_table(attacked: list[dict]) -> list[str]:
@@ -848,7 +920,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.tables:
-        tables = render_tables(aggregate(Path(args.results)))
+        results = Path(args.results)
+        runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+        tables = render_tables(aggregate(results), runs)
         if args.page is None:
             print(tables)
             return 0
