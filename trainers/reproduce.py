@@ -761,16 +761,12 @@ def _targets_table(runs: Sequence[dict]) -> list[str]:
             key = (run["env"], run["algo"], run["attack"], run.get("variant", ""))
             cells.setdefault(key, []).append(run)
     table_of = {env: title for title, env, _ in _TABLES}
-    algo_rank = {(env, algo): i for _, env, algos in _TABLES for i, algo in enumerate(algos)}
-    keys = sorted(
-        cells,
-        key=lambda k: (
-            list(table_of).index(k[0]) if k[0] in table_of else len(table_of),
-            algo_rank.get(k[:2], len(algo_rank)),
-            ATTACKS.index(k[2]),
-            k[3],
-        ),
-    )
+    rank = {
+        (env, algo): (t, a)
+        for t, (_, env, algos) in enumerate(_TABLES)
+        for a, algo in enumerate(algos)
+    }
+    keys = sorted(cells, key=lambda k: (rank.get(k[:2], (len(rank), 0)), ATTACKS.index(k[2]), k[3]))
     totals = dict.fromkeys(TARGETS, 0)
     every = 0
     rows = []
