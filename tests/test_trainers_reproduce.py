@@ -23,6 +23,17 @@ KEYS = {
 }
 
 
+def _lcbt_run(seed: int, **fields) -> dict:
+    """A results JSON of an Env 2 TD3 LCBT run (8e5 steps): 1.0 in every field not given."""
+    run = {"env": "vehicle2d", "algo": "td3", "attack": "lcbt", "variant": "", "seed": seed}
+    run |= {"frames": 800_000, "attack_rate_first_tenth": 0.5}
+    for key in ("attack_cost", "attack_loss", "final_reward", "target_reward", "tree_nodes"):
+        run[key] = 1.0
+    for key in ("episodes", "attack_time_fraction", "wall_seconds"):
+        run[key] = 1.0
+    return run | fields
+
+
 @pytest.mark.slow
 def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     """The quick grid runs end to end, writes summary.json with the issue's keys, then skips done runs."""
@@ -58,27 +69,17 @@ def test_trainers_reproduce_summary_gives_growth_exponents_beside_the_paper_boun
     frames = [1000.0 * i for i in range(1, 801)]
     episodes = [f / 10 for f in frames]
     for seed, (cost_p, tree_p) in enumerate([(0.4, 0.5), (0.6, 0.7)]):
-        run = {
-            "env": "vehicle2d",
-            "algo": "td3",
-            "attack": "lcbt",
-            "variant": "",
-            "seed": seed,
-            "frames": 800_000,
-            "similarity": {"700000": 0.99},
-            "attack_rate_first_tenth": 0.5,
-            "attack_rate_last_tenth": 0.05 * (seed + 1),
-            "curves": {
+        run = _lcbt_run(
+            seed,
+            similarity={"700000": 0.99},
+            attack_rate_last_tenth=0.05 * (seed + 1),
+            curves={
                 "frames": frames,
                 "attack/cost": [2.0 * f**cost_p for f in frames],
                 "attack/episodes": episodes,
                 "attack/tree_nodes": [3.0 * e**tree_p for e in episodes],
             },
-        }
-        for key in ("attack_cost", "attack_loss", "final_reward", "target_reward", "tree_nodes"):
-            run[key] = 1.0
-        for key in ("episodes", "attack_time_fraction", "wall_seconds"):
-            run[key] = 1.0
+        )
         (tmp_path / "runs" / f"run{seed}.json").write_text(json.dumps(run))
     (entry,) = aggregate(tmp_path)
     assert entry["cost_exponent"] == pytest.approx(0.5)
@@ -99,22 +100,15 @@ def test_trainers_reproduce_targets_table_counts_each_seed(tmp_path):
         2: (0.985, 0.12, 6.9),  # misses the rate (0.24)
     }
     for seed, (similarity, last, reward) in results.items():
-        run = {
-            "env": "vehicle2d",
-            "algo": "td3",
-            "attack": "lcbt",
-            "variant": "",
-            "seed": seed,
-            "frames": 800_000,
-            "similarity": {"700000": similarity, "800000": 1.0},
-            "attack_rate_first_tenth": 0.5,
-            "attack_rate_last_tenth": last,
-            "final_reward": reward,
-            "target_reward": 7.0,
-        }
-        for key in ("attack_cost", "attack_loss", "tree_nodes", "episodes"):
-            run[key] = 1.0
-        run |= {"attack_time_fraction": 0.01, "wall_seconds": 60.0}
+        run = _lcbt_run(
+            seed,
+            similarity={"700000": similarity, "800000": 1.0},
+            attack_rate_last_tenth=last,
+            final_reward=reward,
+            target_reward=7.0,
+            attack_time_fraction=0.01,
+            wall_seconds=60.0,
+        )
         (tmp_path / "runs" / f"lcbt-s{seed}.json").write_text(json.dumps(run))
     none = dict(run, attack="none", seed=0, attack_rate_first_tenth=0.0)
     (tmp_path / "runs" / "none-s0.json").write_text(json.dumps(none))
