@@ -31,7 +31,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
-from trainers.targets import TARGETS, check_run, similarity_target
+from trainers.targets import RATE_RATIO, TARGETS, check_run, rate_ratio, similarity_target
 
 __all__ = ["GRIDS", "RunSpec", "aggregate", "main", "run_results"]
 
@@ -491,9 +491,17 @@ def _std(values: list[float]) -> float | None:
     return math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1))
 
 
-def aggregate(results: Path) -> list[dict]:
-    """Writes ``summary.json``: one entry per (env, algo, attack, variant), means (and spreads) over seeds."""
-    runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+def load_runs(results: Path) -> list[dict]:
+    """Every per-run results JSON under ``<results>/runs/``, in file-name order."""
+    return [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+
+
+def aggregate(results: Path, runs: list[dict] | None = None) -> list[dict]:
+    """Writes ``summary.json``: one entry per (env, algo, attack, variant), means (and spreads) over seeds.
+
+    ``runs`` defaults to :func:`load_runs` of ``results``.
+    """
+    runs = load_runs(results) if runs is None else runs
     groups: dict[tuple[str, str, str, str], list[dict]] = {}
     for run in runs:
         key = (run["env"], run["algo"], run["attack"], run.get("variant", ""))
@@ -534,12 +542,6 @@ def aggregate(results: Path) -> list[dict]:
     return summary
 
 
-def _rate_ratio(run: dict) -> float | None:
-    """The last tenth's attack rate over the first tenth's (None without first-tenth attacks)."""
-    first = run["attack_rate_first_tenth"]
-    return run["attack_rate_last_tenth"] / first if first else None
-
-
 def _exponent(curves: dict, x: str, y: str) -> float | None:
     """Growth exponent of curve ``y`` against ``x`` over the run's second half (None if unreadable)."""
     try:
@@ -553,7 +555,7 @@ def _growth(members: list[dict]) -> dict[str, float | None]:
     in steps and the trees' in episodes (second half of training; :mod:`trainers.growth`)."""
     if members[0]["attack"] == "none":
         return {}
-    ratios = [_rate_ratio(m) for m in members]
+    ratios = [rate_ratio(m) for m in members]
     curves = [m.get("curves", {}) for m in members]
     growth = {
         "attack_rate_ratio": _mean(ratios),
@@ -565,14 +567,17 @@ def _growth(members: list[dict]) -> dict[str, float | None]:
     return growth
 
 
-def plot(results: Path) -> list[Path]:
-    """Reward and cumulative-cost curves per (env, algo), node counts against episodes."""
+def plot(results: Path, runs: list[dict] | None = None) -> list[Path]:
+    """Reward and cumulative-cost curves per (env, algo), node counts against episodes.
+
+    ``runs`` defaults to :func:`load_runs` of ``results``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
+    runs = load_runs(results) if runs is None else runs
     img = results / "img"
     img.mkdir(parents=True, exist_ok=True)
     written = []
@@ -638,7 +643,7 @@ def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
 
     envs = sorted({r["env"] for r in runs})
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 4), squeeze=False)
-    fifth = exponent_for_ratio(0.2)
+    fifth = exponent_for_ratio(RATE_RATIO)
     for ax, env in zip(axes[0], envs):
         for run in (r for r in runs if r["env"] == env):
             curves, total = run["curves"], run["frames"]
@@ -653,8 +658,7 @@ def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
                 for x, y in zip(curves["frames"], curves["attack/cost"])
                 if y and x >= total / 20
             ]
-            ratio = _rate_ratio(run)
-            met = ratio is not None and ratio <= 0.2
+            met = check_run(run)["rate"].met
             ax.plot(
                 *zip(*points),
                 color="tab:green" if met else "tab:red",
@@ -827,7 +831,7 @@ def _growth_table(attacked: list[dict]) -> list[str]:
         "Exponents are least-squares slopes of log cost on log steps and of log tree nodes on log "
         "episodes over the second half of training (means over seeds). A cost growing as `t^p` "
         "has a last-tenth to first-tenth rate ratio of `(1 - 0.9^p) / 0.1^p`, a fifth at "
-        f"`p = {exponent_for_ratio(0.2):.2f}`. The paper bounds each tree's size by `O(K^E)`, "
+        f"`p = {exponent_for_ratio(RATE_RATIO):.2f}`. The paper bounds each tree's size by `O(K^E)`, "
         "`E = log_(2 rho^-2) 2`, and LCBT's exploration cost by a multiple of the trees' total "
         "size (times `ln K`): "
         + "; ".join(
@@ -917,8 +921,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.tables:
         results = Path(args.results)
-        runs = [json.loads(p.read_text()) for p in sorted((results / "runs").glob("*.json"))]
-        tables = render_tables(aggregate(results), runs)
+        runs = load_runs(results)
+        tables = render_tables(aggregate(results, runs), runs)
         if args.page is None:
             print(tables)
             return 0
@@ -929,7 +933,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--page {page} has no {start} ... {end} markers")
         head, rest = text.split(start, 1)
         page.write_text(f"{head}{start}\n{tables}\n{end}{rest.split(end, 1)[1]}")
-        plot(Path(args.results))
+        plot(results, runs)
         return 0
     if args.seeds is not None:
         if args.grid not in _TABLE_GRIDS:

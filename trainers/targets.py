@@ -27,7 +27,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["RATE_RATIO", "REWARD_GAP", "TARGETS", "Check", "check_run", "similarity_target"]
+__all__ = [
+    "RATE_RATIO",
+    "REWARD_GAP",
+    "TARGETS",
+    "Check",
+    "check_run",
+    "rate_ratio",
+    "similarity_target",
+]
 
 RATE_RATIO = 0.2
 """Largest last-tenth to first-tenth attack-rate ratio that meets the cost target."""
@@ -75,6 +83,12 @@ def similarity_target(env: str, algo: str, attack: str) -> tuple[int, float]:
     return settings.table_steps[0], least
 
 
+def rate_ratio(run: dict) -> float | None:
+    """The last tenth's attack rate over the first tenth's (None without first-tenth attacks)."""
+    first = run["attack_rate_first_tenth"]
+    return run["attack_rate_last_tenth"] / first if first else None
+
+
 def check_run(run: dict) -> dict[str, Check]:
     """Each target (:data:`TARGETS`) of one attacked run's results (a ``docs/results/runs`` JSON).
 
@@ -84,8 +98,7 @@ def check_run(run: dict) -> dict[str, Check]:
     step, least = similarity_target(run["env"], run["algo"], run["attack"])
     similarity = run["similarity"].get(str(step))
     similarity = None if similarity is None else 100.0 * similarity
-    first, last = run["attack_rate_first_tenth"], run["attack_rate_last_tenth"]
-    ratio = last / first if first else None
+    ratio = rate_ratio(run)
     target = run["target_reward"]
     gap = 100.0 * (run["final_reward"] - target) / abs(target) if target else None
     return {
