@@ -213,11 +213,13 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s2",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s2",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s2",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s2",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
         "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
@@ -244,6 +246,14 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "slider-ppo-oracle-slowstd-s1",
         "slider-ppo-oracle-slowstd-s2",
     }
+    for cell in (  # the third seed of each cell at 0.25 (added later): seed 0's options
+        "vehicle5d-td3-lcbt-time-hterm-slownoise",
+        "vehicle5d-ddpg-lcbt-time-hterm-decay",
+        "vehicle2d-td3-lcbt-time-hterm-slownoise",
+        "vehicle2d-ddpg-lcbt-time-hterm-decay",
+    ):
+        first, third = specs[f"{cell}-utd025-s0"], specs[f"{cell}-utd025-s2"]
+        assert (third.seed, third.options, third.frames) == (2, first.options, first.frames)
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
@@ -286,10 +296,6 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert changed.count("--utd-ratio") == 1
         assert parse(list(before)).utd_ratio == 0.1
         assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
-    for cell in ("vehicle5d", "vehicle2d"):  # TD3's third seed at 0.25: seed 0's options
-        first = specs[f"{cell}-td3-lcbt-time-hterm-slownoise-utd025-s0"]
-        third = specs[f"{cell}-td3-lcbt-time-hterm-slownoise-utd025-s2"]
-        assert (third.seed, third.options, third.frames) == (2, first.options, first.frames)
     half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
     assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
     for seed in (1, 2):

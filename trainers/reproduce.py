@@ -271,10 +271,9 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 0),
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         *(("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(3)),
-        ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 0),
-        ("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", 1),
+        *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(3)),
-        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(2)),
+        *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
         *(
             ("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05-1e6", seed)
