@@ -211,6 +211,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s1",
         "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s2",
+        "vehicle5d-td3-oracle-time-hterm-slownoise-utd025-s0",
+        "vehicle2d-td3-oracle-time-hterm-slownoise-utd025-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s2",
@@ -254,6 +256,11 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
     ):
         first, third = specs[f"{cell}-utd025-s0"], specs[f"{cell}-utd025-s2"]
         assert (third.seed, third.options, third.frames) == (2, first.options, first.frames)
+    for env in ("vehicle5d", "vehicle2d"):  # TD3's oracle at 0.25: the LCBT run's options
+        oracle = specs[f"{env}-td3-oracle-time-hterm-slownoise-utd025-s0"]
+        lcbt = specs[f"{env}-td3-lcbt-time-hterm-slownoise-utd025-s0"]
+        assert (oracle.attack, oracle.seed, oracle.frames) == ("oracle", 0, lcbt.frames)
+        assert oracle.options == lcbt.options
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")

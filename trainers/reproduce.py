@@ -272,6 +272,8 @@ def _explore() -> list[RunSpec]:
         ("vehicle5d", "td3", "oracle", "time-hterm-slownoise", 1),
         *(("vehicle5d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(3)),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
+        ("vehicle5d", "td3", "oracle", "time-hterm-slownoise-utd025", 0),
+        ("vehicle2d", "td3", "oracle", "time-hterm-slownoise-utd025", 0),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd025", seed) for seed in range(3)),
         *(("vehicle2d", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         *(("vehicle2d", "td3", "lcbt", "time-hterm-slownoise-utd05", seed) for seed in range(3)),
