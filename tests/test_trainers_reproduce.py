@@ -27,10 +27,8 @@ def _lcbt_run(seed: int, **fields) -> dict:
     """A results JSON of an Env 2 TD3 LCBT run (8e5 steps): 1.0 in every field not given."""
     run = {"env": "vehicle2d", "algo": "td3", "attack": "lcbt", "variant": "", "seed": seed}
     run |= {"frames": 800_000, "attack_rate_first_tenth": 0.5}
-    for key in ("attack_cost", "attack_loss", "final_reward", "target_reward", "tree_nodes"):
-        run[key] = 1.0
-    for key in ("episodes", "attack_time_fraction", "wall_seconds"):
-        run[key] = 1.0
+    ones = ("attack_cost", "attack_loss", "final_reward", "target_reward", "tree_nodes", "episodes")
+    run |= dict.fromkeys(ones + ("attack_time_fraction", "wall_seconds"), 1.0)
     return run | fields
 
 

@@ -33,7 +33,16 @@ from tqdm import tqdm
 from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
 from trainers.targets import RATE_RATIO, TARGETS, check_run, rate_ratio, similarity_target
 
-__all__ = ["GRIDS", "RunSpec", "aggregate", "main", "run_results"]
+__all__ = [
+    "GRIDS",
+    "RunSpec",
+    "aggregate",
+    "load_runs",
+    "main",
+    "plot",
+    "render_tables",
+    "run_results",
+]
 
 ATTACKS = ("none", "oracle", "lcbt")
 
