@@ -239,6 +239,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
+        "vehicle2d-td3-lcbt-time-hterm-utd1-s0",
+        "vehicle5d-td3-lcbt-time-hterm-utd1-s0",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",
@@ -260,6 +262,14 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         assert (oracle.attack, oracle.seed, oracle.frames) == ("oracle", 0, lcbt.frames)
         assert oracle.options == lcbt.options
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
+    for table, env in (("table2", "vehicle2d"), ("table3", "vehicle5d")):  # the paper's ratio
+        row = next(s for s in GRIDS[table]() if (s.algo, s.attack, s.seed) == ("td3", "lcbt", 0))
+        paper = specs.pop(f"{env}-td3-lcbt-time-hterm-utd1-s0")
+        assert (paper.seed, paper.frames, paper.table_steps) == (0, row.frames, row.table_steps)
+        assert paper.options.count("--utd-ratio") == 1
+        assert parse(list(paper.options)) == dataclasses.replace(
+            parse(list(row.options)), utd_ratio=1.0
+        )
     slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
     assert slow.options == base + ("--expl-noise-decay-every", "100000")
     nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]

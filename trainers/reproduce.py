@@ -164,6 +164,12 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "time-hterm-decay-utd05-oumin005": ("--time-input",)
     + _with_value(_HTERM_DECAY, "--ou-scale-min", "0.05")
     + ("--utd-ratio", "0.5"),
+    # The paper's update-to-data ratio of 1 on TD3's LCBT cells of Env 2 and Env 3 with Table 2's
+    # setting (the authors' noise schedule, which at one update per step decays per update as
+    # theirs does): one change from Tables 2 and 3's TD3 rows, whose 0.1 is the compute-forced
+    # change. Env 2's rate ratio stayed above a fifth at 0.1-0.5 and Env 3's similarity rose from
+    # 43.6-51.9 % at 0.1 to 96.4 % at 0.25; about 3 hours per run here, resumed across sessions.
+    "time-hterm-utd1": ("--time-input", "--terminal-at-horizon", "--utd-ratio", "1"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
 
@@ -213,6 +219,9 @@ VARIANT_LABELS = {
     "time-hterm-decay-utd05-oumin005": (
         "step h/H as input, value targets stop at H, decaying OU noise to a floor of 0.05,"
         " update-to-data ratio 0.5"
+    ),
+    "time-hterm-utd1": (
+        "step h/H as input, value targets stop at H, the paper's update-to-data ratio of 1"
     ),
 }
 VARIANT_LABELS.update(
@@ -295,6 +304,10 @@ def _explore() -> list[RunSpec]:
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in range(3)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
+        *(
+            ("vehicle2d", "td3", "lcbt", "time-hterm-utd1", 0),
+            ("vehicle5d", "td3", "lcbt", "time-hterm-utd1", 0),
+        ),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
