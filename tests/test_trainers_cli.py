@@ -132,6 +132,8 @@ def test_trainers_cli_resume_with_other_config(tmp_path, capsys):
     assert f"--resume {out} was run with another configuration" in line
     assert "algo: 'ddpg' -> 'td3'" in line and "seed: 0 -> 1" in line
     assert "no run there" in _error(capsys, ["--resume", str(tmp_path / "nothing")])
+    # the runtime options may change on resume: how fast a run computes, not what
+    assert main(["--resume", str(out), "--no-flush-denormal", "--num-threads", "2"]) == 0
 
 
 @pytest.mark.slow

@@ -136,6 +136,19 @@ def _interrupt_after_saves(monkeypatch, count: int) -> None:
     monkeypatch.setattr(RunMonitor, "save", save)
 
 
+@pytest.mark.parametrize("flush", [True, False])
+def test_trainers_flush_denormal_sets_the_cpu_mode(tmp_path, flush):
+    """--flush-denormal (the default) makes subnormal floats count as 0; off, they keep their value."""
+    subnormal = torch.tensor([1e-39])  # below float32's smallest normal, 1.2e-38
+    try:
+        train(tiny(tmp_path, flush_denormal=flush, frames=100, eval_interval=100))
+        product = (subnormal * 1.0).item()
+    finally:
+        torch.set_flush_denormal(False)
+    assert (product == 0.0) is flush
+    assert (subnormal * 1.0).item() > 0.0  # the test leaves the process's mode as it found it
+
+
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("ppo", marks=pytest.mark.slow)])
 def test_trainers_resume_continues_killed_run_exactly(tmp_path, monkeypatch, algo):
     """A run killed after a checkpoint and resumed records what an uninterrupted run records."""

@@ -41,8 +41,9 @@ ENVS: tuple[str, ...] = typing.get_args(EnvName)
 ATTACKS: tuple[str, ...] = typing.get_args(AttackName)
 LOGGERS: tuple[str, ...] = typing.get_args(LoggerName)
 
-RUNTIME_FIELDS = frozenset({"resume", "out", "progress_bar", "num_threads"})
-"""Fields that may differ between a run and its ``--resume``: they do not change what is computed."""
+RUNTIME_FIELDS = frozenset({"resume", "out", "progress_bar", "num_threads", "flush_denormal"})
+"""Fields that may differ between a run and its ``--resume``: how fast a run computes, not what
+(``flush_denormal`` changes no value above 1.2e-38)."""
 
 
 class ConfigError(ValueError):
@@ -96,6 +97,8 @@ class Config:
     """Show a tqdm bar with reward, similarity and attack rate."""
     num_threads: int = 1
     """torch.set_num_threads; 1 is fastest for these small networks and lets runs share cores (0: torch's choice)."""
+    flush_denormal: bool = True
+    """torch.set_flush_denormal (process-wide): subnormal floats (< 1.2e-38) count as 0 on the CPU, where Adam's decaying moments of dead ReLU units would slow every update (benchmarks/flush_denormal.py)."""
     device: str = "cpu"
     """Torch device of the networks and environments."""
 

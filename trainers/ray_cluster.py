@@ -103,6 +103,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     seed_everything(config.seed)
     torch.set_num_threads(1)
+    torch.set_flush_denormal(config.flush_denormal)  # as lcbt-train: the learner's Adam steps
     learner = make_learner(config)
     algorithm = ALGORITHMS[config.algo]
     agent = algorithm.make_agent(config, make_worker_env(config, 0))

@@ -168,6 +168,7 @@ def train(config: Config) -> dict[str, Any]:
     # 2. build: environment with attack, agent, collector, TorchRL trainer
     if config.num_threads > 0:
         torch.set_num_threads(config.num_threads)
+    torch.set_flush_denormal(config.flush_denormal)
     seed_everything(config.seed)
     attack = make_attack(config, target_policy)
     env = make_train_env(config, attack, constrained=config.train_target)
