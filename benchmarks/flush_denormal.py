@@ -41,6 +41,14 @@ from trainers.config import load_config, save_config  # noqa: E402
 from trainers.monitor import CHECKPOINT  # noqa: E402
 from trainers.run import resume_config, train  # noqa: E402
 
+_MANTISSA_BITS = {
+    torch.float16: (torch.int16, 10),
+    torch.bfloat16: (torch.int16, 7),
+    torch.float32: (torch.int32, 23),
+    torch.float64: (torch.int64, 52),
+}
+"""Per floating-point dtype: the integer type of its bits, and its mantissa's width."""
+
 
 def subnormal_share(state: Any) -> tuple[int, int]:
     """``(subnormal, nonzero)`` counts over the floating-point tensors nested in ``state``."""
@@ -48,10 +56,13 @@ def subnormal_share(state: Any) -> tuple[int, int]:
         counts = [subnormal_share(value) for value in state.values()]
     elif isinstance(state, (list, tuple)):
         counts = [subnormal_share(value) for value in state]
-    elif torch.is_tensor(state) and state.is_floating_point():
-        values = state.detach().abs()
-        nonzero = values != 0
-        return int((nonzero & (values < torch.finfo(state.dtype).tiny)).sum()), int(nonzero.sum())
+    elif torch.is_tensor(state) and state.dtype in _MANTISSA_BITS:
+        # read from the bits, so that the count does not depend on the CPU's flush mode
+        int_type, mantissa = _MANTISSA_BITS[state.dtype]
+        bits = state.detach().contiguous().view(int_type).to(torch.int64)
+        magnitude = bits & ((1 << (8 * state.element_size() - 1)) - 1)  # the sign bit cleared
+        nonzero = magnitude != 0
+        return int((nonzero & (magnitude < (1 << mantissa))).sum()), int(nonzero.sum())
     else:
         return 0, 0
     return sum(c[0] for c in counts), sum(c[1] for c in counts)

@@ -23,14 +23,25 @@ def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
 
 
-def test_flush_denormal_counts_subnormal_values_in_nested_state():
-    tiny_float = torch.finfo(torch.float32).tiny
+@pytest.mark.parametrize("flushing", [False, True])
+def test_flush_denormal_counts_subnormal_values_in_nested_state(flushing):
+    """The count reads the bits: the same whatever the CPU's flush mode."""
+
+    def floats(*bits: int) -> torch.Tensor:  # float32 values from their bits: nothing flushes them
+        return torch.tensor(bits, dtype=torch.int32).view(torch.float32)
+
+    smallest_normal, one, minus = 0x00800000, 0x3F800000, -(2**31)
     state = {
-        "a": torch.tensor([0.0, tiny_float / 4, 1.0, -tiny_float / 8]),  # two subnormal of three
-        "b": [torch.tensor([tiny_float, 2.0]), torch.arange(3)],  # the smallest normal is not
-        "c": "not a tensor",
+        "a": floats(0, 1, one, minus | 0x00400000),  # 0, a subnormal, 1.0, a negative subnormal
+        "b": [floats(smallest_normal, minus), torch.arange(3)],  # a normal value and -0.0
+        "c": torch.tensor([1 << 40, 0], dtype=torch.int64).view(torch.float64),  # one and 0.0
+        "d": "not a tensor",
     }
-    assert flush_denormal.subnormal_share(state) == (2, 5)
+    torch.set_flush_denormal(flushing)
+    try:
+        assert flush_denormal.subnormal_share(state) == (3, 5)  # of five nonzero values
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path, capsys):
@@ -48,7 +59,8 @@ def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path,
     assert result["ratio_flush_vs_baseline"] > 0
     printed = capsys.readouterr().out
     assert "at 200 steps" in printed and "ratio flushed / baseline" in printed
-    assert (torch.tensor([1e-39]) * 1.0).item() > 0  # it leaves the CPU's mode unflushed
+    smallest = torch.tensor([1], dtype=torch.int32).view(torch.float32)
+    assert (smallest * 1.0).item() > 0  # it leaves the CPU's mode unflushed
     # the run itself is untouched: its checkpoint still ends at 200 steps
     assert (run / "summary.json").is_file()
 

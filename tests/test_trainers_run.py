@@ -139,14 +139,15 @@ def _interrupt_after_saves(monkeypatch, count: int) -> None:
 @pytest.mark.parametrize("flush", [True, False])
 def test_trainers_flush_denormal_sets_the_cpu_mode(tmp_path, flush):
     """--flush-denormal (the default) makes subnormal floats count as 0; off, they keep their value."""
-    subnormal = torch.tensor([1e-39])  # below float32's smallest normal, 1.2e-38
+    # float32's smallest subnormal value, built from its bits so that no flush mode touches it
+    subnormal = torch.tensor([1], dtype=torch.int32).view(torch.float32)
+    torch.set_flush_denormal(not flush)
     try:
         train(tiny(tmp_path, flush_denormal=flush, frames=100, eval_interval=100))
         product = (subnormal * 1.0).item()
     finally:
         torch.set_flush_denormal(False)
     assert (product == 0.0) is flush
-    assert (subnormal * 1.0).item() > 0.0  # the test leaves the process's mode as it found it
 
 
 @pytest.mark.parametrize("algo", ["ddpg", pytest.param("ppo", marks=pytest.mark.slow)])
