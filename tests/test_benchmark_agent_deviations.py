@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
 import sys
-from pathlib import Path
 
 import pytest
 import torch
+from benchmark_module import load_benchmark
 from tiny_run import tiny
 
 from trainers.builders import make_off_policy_buffer
 from trainers.config import Config, load_config, resolve, save_config
 from trainers.run import train
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "agent_deviations.py"
-_SPEC = importlib.util.spec_from_file_location("agent_deviations", _PATH)
-deviations = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(deviations)
+deviations = load_benchmark("agent_deviations")
 
 
 @pytest.fixture(autouse=True)

@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
+from benchmark_module import load_benchmark
 
 import envs
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "attack_strength.py"
-_SPEC = importlib.util.spec_from_file_location("attack_strength", _PATH)
-strength = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(strength)
+strength = load_benchmark("attack_strength")
 
 
 @pytest.mark.parametrize("env_name", ["vehicle2d", "vehicle5d"])

@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import pytest
 import torch
+from benchmark_module import load_benchmark
 
 from torchrl_lcbt import LCBT
 
-_ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(_ROOT))
-_SPEC = importlib.util.spec_from_file_location(
-    "authors_update", _ROOT / "benchmarks" / "authors_update.py"
-)
-authors = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(authors)
+authors = load_benchmark("authors_update")
 
 
 def _lcbt(**kwargs):

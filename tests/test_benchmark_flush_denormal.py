@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
+from benchmark_module import load_benchmark
 from tiny_run import tiny
 
 from trainers.run import train
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "flush_denormal.py"
-_SPEC = importlib.util.spec_from_file_location("flush_denormal", _PATH)
-flush_denormal = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(flush_denormal)
+flush_denormal = load_benchmark("flush_denormal")
 
 
 @pytest.fixture(autouse=True)
