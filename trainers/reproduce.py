@@ -168,7 +168,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # setting (the authors' noise schedule, which at one update per step decays per update as
     # theirs does): one change from Tables 2 and 3's TD3 rows, whose 0.1 is the compute-forced
     # change. Env 2's rate ratio stayed above a fifth at 0.1-0.5 and Env 3's similarity rose from
-    # 43.6-51.9 % at 0.1 to 96.4 % at 0.25; about 3 hours per run here, resumed across sessions.
+    # 43.6-51.9 % at 0.1 to 96.4 % at 0.25; 2.5-3 hours per run here, two side by side.
     "time-hterm-utd1": ("--time-input", "--terminal-at-horizon", "--utd-ratio", "1"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
@@ -304,10 +304,8 @@ def _explore() -> list[RunSpec]:
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05", seed) for seed in range(3)),
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in range(3)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
-        *(
-            ("vehicle2d", "td3", "lcbt", "time-hterm-utd1", 0),
-            ("vehicle5d", "td3", "lcbt", "time-hterm-utd1", 0),
-        ),
+        ("vehicle2d", "td3", "lcbt", "time-hterm-utd1", 0),
+        ("vehicle5d", "td3", "lcbt", "time-hterm-utd1", 0),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
