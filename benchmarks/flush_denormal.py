@@ -84,17 +84,17 @@ def optimizer_states(trainer_state: dict[str, Any]) -> dict[str, Any]:
     return found
 
 
-def stretch_copy(run: Path, dest: Path, frames: int, flush: bool) -> dict[str, float]:
-    """``run``'s config and checkpoint in ``dest``, set to train ``frames`` more steps quietly.
-
-    Returns the checkpoint's ``updates`` and ``train_seconds``, the stretch's starting counts.
-    """
+def copy_run_files(run: Path, dest: Path, names: tuple[str, ...]) -> None:
+    """Copies those of ``names`` that ``run`` holds into the new folder ``dest``."""
     dest.mkdir(parents=True)
-    for name in (CHECKPOINT, "wandb_run_id"):
+    for name in names:
         if (run / name).is_file():
             shutil.copy2(run / name, dest / name)
-    config = load_config(run / "config.json")
-    checkpoint = load_checkpoint(dest / CHECKPOINT)
+
+
+def stretch_start(checkpoint: dict[str, Any], frames: int) -> dict[str, float]:
+    """The stretch's starting counts (steps, updates, training seconds), checked against the
+    checkpoint's next evaluation, which the stretch must not reach."""
     start = int(checkpoint["trainer"]["state"]["collected_frames"])
     next_eval = int(checkpoint["monitor"]["due"]["eval"])
     if start + frames >= next_eval:
@@ -102,9 +102,21 @@ def stretch_copy(run: Path, dest: Path, frames: int, flush: bool) -> dict[str, f
             f"the checkpoint is at {start} steps and its next evaluation at {next_eval}: "
             f"--frames must be below {next_eval - start} (got {frames})"
         )
+    monitor = checkpoint["monitor"]
+    return {
+        "frames": start,
+        "updates": monitor["updates"],
+        "train_seconds": monitor["times"]["train"],
+    }
+
+
+def stretch_copy(run: Path, dest: Path, start: dict[str, float], frames: int, flush: bool) -> None:
+    """``run``'s config and checkpoint in ``dest``, set to train ``frames`` more steps quietly."""
+    copy_run_files(run, dest, (CHECKPOINT, "wandb_run_id"))
+    config = load_config(run / "config.json")
     quiet = dataclasses.replace(
         config,
-        frames=start + frames,
+        frames=int(start["frames"]) + frames,
         buffer_size=min(config.buffer_size, config.frames),  # the checkpoint's replay capacity
         logger="none",
         progress_bar=False,
@@ -114,8 +126,6 @@ def stretch_copy(run: Path, dest: Path, frames: int, flush: bool) -> dict[str, f
         out=str(dest),
     )
     save_config(quiet, dest / "config.json")
-    monitor = checkpoint["monitor"]
-    return {"updates": monitor["updates"], "train_seconds": monitor["times"]["train"]}
 
 
 def train_seconds_per_update(start: dict[str, float], summary: dict[str, Any]) -> float:
@@ -144,10 +154,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         # one copy of the run, so that a run still training cannot replace it between stretches
         source = Path(tmp) / "source"
-        source.mkdir()
-        for name in (CHECKPOINT, "config.json", "wandb_run_id"):
-            if (args.run / name).is_file():
-                shutil.copy2(args.run / name, source / name)
+        copy_run_files(args.run, source, (CHECKPOINT, "config.json", "wandb_run_id"))
         return _measure(args, source, Path(tmp))
 
 
@@ -157,7 +164,8 @@ def _measure(args: argparse.Namespace, source: Path, tmp: Path) -> dict[str, Any
         path: subnormal_share(state)
         for path, state in optimizer_states(checkpoint["trainer"]).items()
     }
-    print(f"{args.run} at {checkpoint['trainer']['state']['collected_frames']} steps")
+    start = stretch_start(checkpoint, args.frames)
+    print(f"{args.run} at {start['frames']} steps")
     for path, (subnormal, nonzero) in shares.items():
         print(f"  {path}: {subnormal / max(nonzero, 1):.1%} of nonzero values subnormal")
     del checkpoint
@@ -166,7 +174,7 @@ def _measure(args: argparse.Namespace, source: Path, tmp: Path) -> dict[str, Any
     for repeat in range(args.repeats):
         for mode, flush in (("baseline", False), ("flush", True)):
             copy = tmp / f"{mode}-{repeat}"
-            start = stretch_copy(source, copy, args.frames, flush)
+            stretch_copy(source, copy, start, args.frames, flush)
             summary = train(resume_config(copy))
             seconds[mode].append(train_seconds_per_update(start, summary))
             print(f"  {mode:8} stretch {repeat}: {seconds[mode][-1] * 1e3:.2f} ms per update")
