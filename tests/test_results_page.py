@@ -18,6 +18,17 @@ RESULTS = DOCS / "results"
 PAGE = DOCS / "results.md"
 
 
+def _rounded(value):
+    """``value`` with every float to 9 significant digits (libm may differ in the last bits)."""
+    if isinstance(value, float):
+        return float(f"{value:.9g}")
+    if isinstance(value, dict):
+        return {key: _rounded(item) for key, item in value.items()}
+    if isinstance(value, list):
+        return [_rounded(item) for item in value]
+    return value
+
+
 @pytest.fixture(scope="module")
 def runs() -> list[dict]:
     runs = load_runs(RESULTS)
@@ -28,9 +39,8 @@ def runs() -> list[dict]:
 def test_results_page_tables_and_summary_match_the_committed_runs(runs, tmp_path):
     """The tables between the page's markers and summary.json are regenerated from the runs as committed."""
     summary = aggregate(tmp_path, runs)  # writes tmp_path/summary.json, not the committed one
-    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(
-        (RESULTS / "summary.json").read_text()
-    ), (
+    regenerated = json.loads((tmp_path / "summary.json").read_text())
+    assert _rounded(regenerated) == _rounded(json.loads((RESULTS / "summary.json").read_text())), (
         "docs/results/summary.json is stale: run `lcbt-reproduce table1 --tables --page docs/results.md`"
     )
     text = PAGE.read_text()
