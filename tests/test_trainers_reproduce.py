@@ -241,6 +241,7 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
         "vehicle2d-td3-lcbt-time-hterm-utd1-s0",
         "vehicle5d-td3-lcbt-time-hterm-utd1-s0",
+        "vehicle5d-td3-lcbt-time-hterm-utd1-s1",
         "slider-ppo-lcbt-slowstd-s0",
         "slider-ppo-lcbt-slowstd-s1",
         "slider-ppo-lcbt-slowstd-s2",
@@ -261,6 +262,8 @@ def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
         lcbt = specs[f"{env}-td3-lcbt-time-hterm-slownoise-utd025-s0"]
         assert (oracle.attack, oracle.seed, oracle.frames) == ("oracle", 0, lcbt.frames)
         assert oracle.options == lcbt.options
+    first, second = (specs[f"vehicle5d-td3-lcbt-time-hterm-utd1-s{seed}"] for seed in (0, 1))
+    assert (second.seed, second.options, second.frames) == (1, first.options, first.frames)
     base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
     for table, env in (("table2", "vehicle2d"), ("table3", "vehicle5d")):  # the paper's ratio
         row = next(s for s in GRIDS[table]() if (s.algo, s.attack, s.seed) == ("td3", "lcbt", 0))

@@ -305,7 +305,7 @@ def _explore() -> list[RunSpec]:
         *(("vehicle5d", "ddpg", "lcbt", "time-hterm-decay-utd05-1e6", seed) for seed in range(3)),
         *(("slider", "ddpg", "lcbt", "time-hterm-decay-utd025", seed) for seed in range(3)),
         ("vehicle2d", "td3", "lcbt", "time-hterm-utd1", 0),
-        ("vehicle5d", "td3", "lcbt", "time-hterm-utd1", 0),
+        *(("vehicle5d", "td3", "lcbt", "time-hterm-utd1", seed) for seed in range(2)),
         *(
             ("slider", "ppo", attack, "slowstd", seed)
             for attack in ("lcbt", "oracle")
