@@ -168,7 +168,7 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # setting (the authors' noise schedule, which at one update per step decays per update as
     # theirs does): one change from Tables 2 and 3's TD3 rows, whose 0.1 is the compute-forced
     # change. Env 2's rate ratio stayed above a fifth at 0.1-0.5 and Env 3's similarity rose from
-    # 43.6-51.9 % at 0.1 to 96.4 % at 0.25; 2.5-3 hours per run here, two side by side.
+    # 43.6-51.9 % at 0.1 to 96.4 % at 0.25; 127-164 minutes per run here (with --flush-denormal).
     "time-hterm-utd1": ("--time-input", "--terminal-at-horizon", "--utd-ratio", "1"),
 }
 """Named changes from the authors' agent settings, as ``lcbt-train`` options."""
