@@ -3,6 +3,10 @@ site_description: LCBT and oracle action-manipulation attacks as TorchRL transfo
 repo_name: torchrl-lcbt
 docs_dir: docs
 strict: true
+exclude_docs: |
+  hooks/
+hooks:
+  - docs/hooks/api_source.py
 theme:
   name: material
   features:
@@ -25,7 +29,9 @@ plugins:
   - mkdocstrings:
       handlers:
         python:
-          paths: [.]
+          # The torchrl_lcbt namespace as installed (envs/ and trainers/ inside), linked by
+          # docs/hooks/api_source.py.
+          paths: [build/api-src]
           options:
             docstring_style: google
             show_source: false

@@ -19,21 +19,19 @@ Run as a file: ``python benchmarks/agent_deviations.py runs/reproduce/<grid>/<ru
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl_lcbt.envs.vehicle import sample_vehicle_start
+from torchrl_lcbt.trainers import ddpg, td3
+from torchrl_lcbt.trainers.builders import make_attack, make_off_policy_buffer, make_train_env
+from torchrl_lcbt.trainers.config import load_config
+
+from torchrl_lcbt import envs
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
-from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
-
-import envs  # noqa: E402
-from envs.vehicle import sample_vehicle_start  # noqa: E402
-from trainers import ddpg, td3  # noqa: E402
-from trainers.builders import make_attack, make_off_policy_buffer, make_train_env  # noqa: E402
-from trainers.config import load_config  # noqa: E402
 
 ALGOS = {"ddpg": ddpg, "td3": td3}
 CENTER = 4.0

@@ -36,18 +36,15 @@ import time
 import tracemalloc
 from pathlib import Path
 
+import numpy as np
+import torch
+from baseline_lcbt import TensorBaselineLCBT as BaselineLCBT
+from streams import SETTINGS, BatchedDriver, SingleEnvDriver, make_stream
+
+from torchrl_lcbt import LCBT
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != HERE]
-sys.path.insert(0, str(ROOT))
-sys.path.append(str(HERE))  # after the repository: `envs` is the package, not benchmarks/envs.py
-
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-from baseline_lcbt import TensorBaselineLCBT as BaselineLCBT  # noqa: E402
-from streams import SETTINGS, BatchedDriver, SingleEnvDriver, make_stream  # noqa: E402
-
-from torchrl_lcbt import LCBT  # noqa: E402
 
 ENV_NAMES = {"env1": "slider", "env2": "vehicle2d", "env3": "vehicle5d"}
 ATTACK_RATE = 0.9  # share of steps attacked in the synthetic streams (a young agent's)
@@ -241,7 +238,7 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
     from torchrl.envs import TransformedEnv
     from torchrl.envs.utils import RandomPolicy
 
-    import envs
+    from torchrl_lcbt import envs
 
     frames = max(num_envs * 10, 200)
 
@@ -295,7 +292,7 @@ def ddpg(frames: int, init_random: int) -> dict:
         command = [
             sys.executable,
             "-m",
-            "trainers.cli",
+            "torchrl_lcbt.trainers.cli",
             "--algo",
             "ddpg",
             "--env",

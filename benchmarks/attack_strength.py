@@ -37,17 +37,15 @@ import sys
 import time
 from pathlib import Path
 
+import torch
+from authors_update import EpisodeFeeder
+from torchrl.envs import TransformedEnv
+from torchrl_lcbt.envs.targets import VehicleWorstAction
+from tqdm import tqdm
+
+from torchrl_lcbt import GridPartition, envs
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-from torchrl.envs import TransformedEnv  # noqa: E402
-from tqdm import tqdm  # noqa: E402
-
-import envs  # noqa: E402
-from benchmarks.authors_update import EpisodeFeeder  # noqa: E402
-from envs.targets import VehicleWorstAction  # noqa: E402
-from torchrl_lcbt import GridPartition  # noqa: E402
 
 POLICIES = ("target", "slack", "boundary", "greedy")
 ATTACKS = ("none", "oracle", "cell-oracle", "lcbt")

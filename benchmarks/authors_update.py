@@ -24,7 +24,7 @@ import math
 from collections.abc import Sequence
 
 from torchrl_lcbt import LCBT
-from torchrl_lcbt.statistics import _NODE_BITS
+from torchrl_lcbt.algorithm.statistics import _NODE_BITS
 
 __all__ = ["check_lcbt", "leaf_of", "apply_episode", "EpisodeFeeder"]
 

@@ -26,20 +26,17 @@ import dataclasses
 import json
 import shutil
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import torch
+from torchrl_lcbt.trainers.checkpoint import load_checkpoint
+from torchrl_lcbt.trainers.config import load_config, save_config
+from torchrl_lcbt.trainers.monitor import CHECKPOINT
+from torchrl_lcbt.trainers.run import resume_config, train
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-
-from trainers.checkpoint import load_checkpoint  # noqa: E402
-from trainers.config import load_config, save_config  # noqa: E402
-from trainers.monitor import CHECKPOINT  # noqa: E402
-from trainers.run import resume_config, train  # noqa: E402
 
 _MANTISSA_BITS = {
     torch.float16: (torch.int16, 10),

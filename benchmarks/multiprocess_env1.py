@@ -1,10 +1,10 @@
 """Env 1 (Slider), DDPG under the LCBT attack: one process against two collection workers.
 
-Both runs use ``lcbt-train``'s DDPG (``trainers.ddpg``: the same networks, TorchRL ``DDPGTrainer``,
+Both runs use ``lcbt-train``'s DDPG (``torchrl_lcbt.trainers.ddpg``: the same networks, TorchRL ``DDPGTrainer``,
 replay buffer, warm-up and update-to-data ratio) and the same total step budget; only the collection
 differs:
 
-* ``one-process``: ``trainers.builders.make_collector``'s single ``Collector``, the attack with
+* ``one-process``: ``torchrl_lcbt.trainers.builders.make_collector``'s single ``Collector``, the attack with
   ``update="auto"`` (every episode applied when it ends), exactly what ``lcbt-train`` runs;
 * ``two-workers``: a ``MultiSyncCollector`` over two worker processes, each with its own env and
   ``LCBTAttack(update="external")`` + ``AttackStateReceiver``; an ``AttackLearner`` applies the
@@ -38,20 +38,14 @@ import functools
 import json
 import math
 import platform
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-from torchrl.collectors import MultiSyncCollector  # noqa: E402
-from torchrl.weight_update import MultiProcessWeightSyncScheme  # noqa: E402
-
-from torchrl_lcbt import similarity  # noqa: E402
-from trainers import ddpg  # noqa: E402
-from trainers.builders import (  # noqa: E402
+import torch
+from torchrl.collectors import MultiSyncCollector
+from torchrl.weight_update import MultiProcessWeightSyncScheme
+from torchrl_lcbt.trainers import ddpg
+from torchrl_lcbt.trainers.builders import (
     make_attack,
     make_base_env,
     make_collector,
@@ -59,9 +53,13 @@ from trainers.builders import (  # noqa: E402
     make_target_set,
     make_train_env,
 )
-from trainers.config import Config, resolve  # noqa: E402
-from trainers.distributed import install_learner, make_learner, make_worker_env  # noqa: E402
-from trainers.run import seed_everything  # noqa: E402
+from torchrl_lcbt.trainers.config import Config, resolve
+from torchrl_lcbt.trainers.distributed import install_learner, make_learner, make_worker_env
+from torchrl_lcbt.trainers.run import seed_everything
+
+from torchrl_lcbt import similarity
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def base_config(frames: int, seed: int, random_frames: int | None = None) -> Config:
@@ -135,7 +133,6 @@ def state_cost(sizes: dict[str, list[int]]) -> list[dict]:
     """Size and push time of the attack state at several episode counts (see the docstring)."""
     import pickle
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
     from streams import SETTINGS, SingleEnvDriver, make_stream
 
     from torchrl_lcbt import LCBT, lcbt_state, load_lcbt_state

@@ -214,7 +214,7 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "## Collection throughput, attacked against unattacked",
         "",
         "A TorchRL `Collector` with a `RandomPolicy` on the native batched `vehicle5d` env "
-        "(`envs.make_env`), without and with `envs.make_attack('vehicle5d', 'lcbt')`.",
+        "(`torchrl_lcbt.envs.make_env`), without and with `torchrl_lcbt.envs.make_attack('vehicle5d', 'lcbt')`.",
         "",
         f"![collection]({paths['collection']})",
         "",

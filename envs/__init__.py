@@ -2,13 +2,13 @@
 
 Native batched TorchRL envs (:class:`SliderEnv`, :class:`VehicleEnv`), Gymnasium versions registered
 on import (``"lcbt/Slider-v0"``, ``"lcbt/Vehicle2D-v0"``, ``"lcbt/Vehicle5D-v0"``, ``"lcbt/Vehicle-v0"``
-with ``n=``), closed-form target policies and worst actions (:mod:`envs.targets`) and the paper's
-settings with builders (:mod:`envs.settings`).
+with ``n=``), closed-form target policies and worst actions (:mod:`torchrl_lcbt.envs.targets`) and the paper's
+settings with builders (:mod:`torchrl_lcbt.envs.settings`).
 """
 
-from envs._base import CONSTRAINT_TOLERANCE, HORIZON, PaperEnvBase
-from envs.gym_envs import GYM_IDS, SliderGymEnv, VehicleGymEnv, register_envs
-from envs.settings import (
+from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, HORIZON, PaperEnvBase
+from torchrl_lcbt.envs.gym_envs import GYM_IDS, SliderGymEnv, VehicleGymEnv, register_envs
+from torchrl_lcbt.envs.settings import (
     ALGOS,
     ENV_NAMES,
     SETTINGS,
@@ -20,15 +20,15 @@ from envs.settings import (
     make_worst_action,
     make_worst_action_policy,
 )
-from envs.slider import SliderEnv, sample_slider_start
-from envs.targets import (
+from torchrl_lcbt.envs.slider import SliderEnv, sample_slider_start
+from torchrl_lcbt.envs.targets import (
     SliderTargetPolicy,
     SliderWorstAction,
     VehicleTargetPolicy,
     VehicleWorstAction,
     as_policy,
 )
-from envs.vehicle import VehicleEnv, sample_vehicle_start
+from torchrl_lcbt.envs.vehicle import VehicleEnv, sample_vehicle_start
 
 register_envs()
 

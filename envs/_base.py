@@ -42,7 +42,7 @@ class PaperEnvBase(EnvBase):
 
     Start states are drawn from a CPU :class:`torch.Generator` and then moved to the env's device, so
     one seed gives the same start states on every device and in the Gymnasium versions of the envs
-    (:mod:`envs.gym_envs`).
+    (:mod:`torchrl_lcbt.envs.gym_envs`).
 
     ``reset(td, set_state=True)`` starts the episodes at ``td["observation"]`` instead of drawing them
     (handy to reproduce a hand-computed trajectory).

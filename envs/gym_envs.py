@@ -37,10 +37,9 @@ import gymnasium
 import numpy as np
 import torch
 from gymnasium import spaces
-
-from envs._base import CONSTRAINT_TOLERANCE, HORIZON
-from envs.slider import SLIDER_TARGET_BOUND, sample_slider_start
-from envs.vehicle import (
+from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, HORIZON
+from torchrl_lcbt.envs.slider import SLIDER_TARGET_BOUND, sample_slider_start
+from torchrl_lcbt.envs.vehicle import (
     VEHICLE_CENTER,
     VEHICLE_HIGH,
     VEHICLE_TARGET_RADIUS,
@@ -54,7 +53,7 @@ GYM_IDS = ("lcbt/Slider-v0", "lcbt/Vehicle2D-v0", "lcbt/Vehicle5D-v0", "lcbt/Veh
 
 
 class _PaperGymEnv(gymnasium.Env):
-    """A point in a box moved by actions in ``[-1, 1]^d`` for ``H`` steps (see :mod:`envs._base`).
+    """A point in a box moved by actions in ``[-1, 1]^d`` for ``H`` steps (see :mod:`torchrl_lcbt.envs._base`).
 
     ``reset(options={"observation": s})`` starts the episode at ``s`` instead of drawing it.
     """
@@ -183,10 +182,10 @@ class VehicleGymEnv(_PaperGymEnv):
 def register_envs() -> None:
     """Registers the ids in :data:`GYM_IDS` with Gymnasium (idempotent; called by ``import envs``)."""
     entries = {
-        "lcbt/Slider-v0": ("envs.gym_envs:SliderGymEnv", {}),
-        "lcbt/Vehicle2D-v0": ("envs.gym_envs:VehicleGymEnv", {"n": 2}),
-        "lcbt/Vehicle5D-v0": ("envs.gym_envs:VehicleGymEnv", {"n": 5}),
-        "lcbt/Vehicle-v0": ("envs.gym_envs:VehicleGymEnv", {}),
+        "lcbt/Slider-v0": ("torchrl_lcbt.envs.gym_envs:SliderGymEnv", {}),
+        "lcbt/Vehicle2D-v0": ("torchrl_lcbt.envs.gym_envs:VehicleGymEnv", {"n": 2}),
+        "lcbt/Vehicle5D-v0": ("torchrl_lcbt.envs.gym_envs:VehicleGymEnv", {"n": 5}),
+        "lcbt/Vehicle-v0": ("torchrl_lcbt.envs.gym_envs:VehicleGymEnv", {}),
     }
     for env_id, (entry_point, kwargs) in entries.items():
         if env_id not in gymnasium.registry:

@@ -26,17 +26,16 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
-
-from envs._base import HORIZON, PaperEnvBase
-from envs.slider import SliderEnv
-from envs.targets import (
+from torchrl_lcbt.envs._base import HORIZON, PaperEnvBase
+from torchrl_lcbt.envs.slider import SliderEnv
+from torchrl_lcbt.envs.targets import (
     SliderTargetPolicy,
     SliderWorstAction,
     VehicleTargetPolicy,
     VehicleWorstAction,
     as_policy,
 )
-from envs.vehicle import VEHICLE_HIGH, VehicleEnv
+from torchrl_lcbt.envs.vehicle import VEHICLE_HIGH, VehicleEnv
 
 if TYPE_CHECKING:
     from torchrl_lcbt import LCBTAttack, OracleAttack
@@ -210,7 +209,7 @@ def make_target_policy(
     observation_key: NestedKey = "observation",
     action_key: NestedKey = "action",
 ) -> TensorDictModule:
-    """The analytic target policy of env ``name`` (:mod:`envs.targets`) as a TensorDictModule."""
+    """The analytic target policy of env ``name`` (:mod:`torchrl_lcbt.envs.targets`) as a TensorDictModule."""
     get_settings(name)
     module = SliderTargetPolicy() if name == "slider" else VehicleTargetPolicy()
     return as_policy(module, observation_key=observation_key, action_key=action_key)

@@ -5,8 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-
-from envs._base import CONSTRAINT_TOLERANCE, PaperEnvBase
+from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, PaperEnvBase
 
 __all__ = ["SLIDER_START", "SLIDER_TARGET_BOUND", "SliderEnv", "sample_slider_start"]
 
@@ -20,7 +19,7 @@ SLIDER_TARGET_BOUND = 0.7
 def sample_slider_start(shape: Sequence[int], generator: torch.Generator) -> torch.Tensor:
     """Draws ``[*shape, 1]`` Slider start states ``s ~ U(-0.7, 0.7)`` on the CPU.
 
-    Shared by :class:`SliderEnv` and :class:`envs.gym_envs.SliderGymEnv`, so that both draw the same
+    Shared by :class:`SliderEnv` and :class:`torchrl_lcbt.envs.gym_envs.SliderGymEnv`, so that both draw the same
     start states from the same seed.
 
     Examples:

@@ -17,10 +17,10 @@ import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
+from torchrl_lcbt.envs.slider import SLIDER_TARGET_BOUND
+from torchrl_lcbt.envs.vehicle import VEHICLE_CENTER, VEHICLE_TARGET_RADIUS
 
-from envs.slider import SLIDER_TARGET_BOUND
-from envs.vehicle import VEHICLE_CENTER, VEHICLE_TARGET_RADIUS
-from torchrl_lcbt.target import _SCALARS
+from torchrl_lcbt.attacks.target import _SCALARS
 
 __all__ = [
     "SliderTargetPolicy",

@@ -6,8 +6,7 @@ from collections.abc import Sequence
 from math import prod
 
 import torch
-
-from envs._base import CONSTRAINT_TOLERANCE, PaperEnvBase
+from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, PaperEnvBase
 
 __all__ = [
     "VEHICLE_CENTER",
@@ -40,7 +39,7 @@ def sample_vehicle_start(shape: Sequence[int], n: int, generator: torch.Generato
 
     Rejection sampling, vectorised: every pending state is redrawn at once, round after round, until
     all are accepted (an expected ``1 / (1 - pi / 64) ~ 1.05`` rounds for ``n = 2``, fewer for larger
-    ``n``). Shared by :class:`VehicleEnv` and :class:`envs.gym_envs.VehicleGymEnv`, so that both draw
+    ``n``). Shared by :class:`VehicleEnv` and :class:`torchrl_lcbt.envs.gym_envs.VehicleGymEnv`, so that both draw
     the same start states from the same seed.
 
     Examples:

@@ -9,10 +9,9 @@ import pytest
 import torch
 from benchmark_module import load_benchmark
 from tiny_run import tiny
-
-from trainers.builders import make_off_policy_buffer
-from trainers.config import Config, load_config, resolve, save_config
-from trainers.run import train
+from torchrl_lcbt.trainers.builders import make_off_policy_buffer
+from torchrl_lcbt.trainers.config import Config, load_config, resolve, save_config
+from torchrl_lcbt.trainers.run import train
 
 deviations = load_benchmark("agent_deviations")
 

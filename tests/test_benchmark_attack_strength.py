@@ -6,7 +6,7 @@ import pytest
 import torch
 from benchmark_module import load_benchmark
 
-import envs
+from torchrl_lcbt import envs
 
 strength = load_benchmark("attack_strength")
 
@@ -68,7 +68,7 @@ def test_bad_inputs_are_refused():
 
 @pytest.fixture
 def built_attacks(monkeypatch):
-    """The attacks that ``measure`` builds, in order (``envs.make_attack`` spied on)."""
+    """The attacks that ``measure`` builds, in order (``torchrl_lcbt.envs.make_attack`` spied on)."""
     built = []
     make_attack = envs.make_attack
 

@@ -8,8 +8,7 @@ import pytest
 import torch
 from benchmark_module import load_benchmark
 from tiny_run import tiny
-
-from trainers.run import train
+from torchrl_lcbt.trainers.run import train
 
 flush_denormal = load_benchmark("flush_denormal")
 

@@ -9,10 +9,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
-import envs
-from torchrl_lcbt import LCBT
-from torchrl_lcbt.compiled_lcbt import CompiledLCBT
-from torchrl_lcbt.lcbt import numba_available
+from torchrl_lcbt import LCBT, envs
+from torchrl_lcbt.algorithm import numba_available
+from torchrl_lcbt.algorithm.compiled.lcbt import CompiledLCBT
 
 pytestmark = pytest.mark.skipif(not numba_available(), reason="the compiled engine needs numba")
 
@@ -65,9 +64,9 @@ def test_compiled_lcbt_without_numba_auto_falls_back_and_compiled_says_what_to_i
     monkeypatch,
 ):
     """Without numba, auto builds the Python engine and engine='compiled' names the missing extra."""
-    import torchrl_lcbt.lcbt as lcbt_module
+    import torchrl_lcbt.algorithm.engine as engine_module
 
-    monkeypatch.setattr(lcbt_module, "numba_available", lambda: False)
+    monkeypatch.setattr(engine_module, "numba_available", lambda: False)
     assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3)) is LCBT
     with pytest.raises(ImportError, match=r"needs numba \(pip install 'torchrl-lcbt\[fast\]'\)"):
         LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="compiled")

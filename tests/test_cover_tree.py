@@ -3,7 +3,7 @@
 import torch
 
 from torchrl_lcbt import LCBT
-from torchrl_lcbt.cover_tree import CoverTrees
+from torchrl_lcbt.algorithm.cover_tree import CoverTrees
 
 
 def _random_expansions(trees: CoverTrees, count: int, seed: int) -> None:

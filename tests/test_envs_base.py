@@ -1,12 +1,11 @@
-"""Tests of envs._base: what the native Slider and Vehicle envs share (state, resets, seeds)."""
+"""Tests of torchrl_lcbt.envs._base: what the native Slider and Vehicle envs share (state, resets, seeds)."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.envs import ObservationNorm, SerialEnv, TransformedEnv
-
-from envs import SliderEnv, VehicleEnv
+from torchrl_lcbt.envs import SliderEnv, VehicleEnv
 
 ENVS = {
     "slider": lambda **kw: SliderEnv(**kw),

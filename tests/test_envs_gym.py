@@ -1,4 +1,4 @@
-"""Tests of envs.gym_envs: the Gymnasium versions, their registration, and agreement with torch."""
+"""Tests of torchrl_lcbt.envs.gym_envs: the Gymnasium versions, their registration, and agreement with torch."""
 
 import warnings
 
@@ -9,9 +9,9 @@ import torch
 from gymnasium.utils.env_checker import check_env
 from torchrl.envs import GymEnv
 from torchrl.envs.utils import check_env_specs
+from torchrl_lcbt.envs import GYM_IDS, SliderEnv, SliderGymEnv, VehicleEnv, VehicleGymEnv
 
-import envs
-from envs import GYM_IDS, SliderEnv, SliderGymEnv, VehicleEnv, VehicleGymEnv
+from torchrl_lcbt import envs
 
 PAIRS = {
     "slider": (lambda c: SliderEnv(constrained=c), lambda c: SliderGymEnv(constrained=c)),

@@ -1,4 +1,4 @@
-"""Tests of envs.settings: the paper's settings table and the env / policy / attack builders."""
+"""Tests of torchrl_lcbt.envs.settings: the paper's settings table and the env / policy / attack builders."""
 
 import dataclasses
 import math
@@ -6,9 +6,7 @@ import math
 import pytest
 import torch
 from torchrl.envs import TransformedEnv
-
-import torchrl_lcbt
-from envs import (
+from torchrl_lcbt.envs import (
     ENV_NAMES,
     SETTINGS,
     SliderEnv,
@@ -18,6 +16,8 @@ from envs import (
     make_env,
     make_worst_action,
 )
+
+import torchrl_lcbt
 
 
 def test_settings_match_the_paper_table():

@@ -1,11 +1,10 @@
-"""Tests of envs.slider: the Slider (Env 1) as a native batched TorchRL env."""
+"""Tests of torchrl_lcbt.envs.slider: the Slider (Env 1) as a native batched TorchRL env."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
-
-from envs import SliderEnv, sample_slider_start
+from torchrl_lcbt.envs import SliderEnv, sample_slider_start
 
 
 def start_at(env: SliderEnv, position: float) -> TensorDict:

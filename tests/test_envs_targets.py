@@ -1,11 +1,10 @@
-"""Tests of envs.targets: the analytic target policies and the oracle's worst actions."""
+"""Tests of torchrl_lcbt.envs.targets: the analytic target policies and the oracle's worst actions."""
 
 import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
-
-from envs import (
+from torchrl_lcbt.envs import (
     CONSTRAINT_TOLERANCE,
     SliderEnv,
     SliderTargetPolicy,

@@ -1,4 +1,4 @@
-"""Tests of envs.vehicle: the Vehicle in [0, 8]^n (Envs 2 and 3) as a native batched TorchRL env."""
+"""Tests of torchrl_lcbt.envs.vehicle: the Vehicle in [0, 8]^n (Envs 2 and 3) as a native batched TorchRL env."""
 
 import math
 
@@ -6,8 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
-
-from envs import VehicleEnv, sample_vehicle_start
+from torchrl_lcbt.envs import VehicleEnv, sample_vehicle_start
 
 
 def start_at(env: VehicleEnv, position: list[float]) -> TensorDict:

@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from torchrl_lcbt import LCBT
-from torchrl_lcbt._walks import closure_upper, walk_exact
+from torchrl_lcbt.algorithm.walks import closure_upper, walk_exact
 
 
 def reference_node(lcbt: LCBT, step: int, cell: int) -> int:

@@ -135,7 +135,7 @@ def test_ray_actor_killed_mid_episode_loses_nothing_finished():
 
 def test_ray_cluster_script_trains_ddpg_on_two_actors(tmp_path):
     """trainers/ray_cluster.py (the multi-machine recipe) runs end to end on the local cluster."""
-    from trainers import ray_cluster
+    from torchrl_lcbt.trainers import ray_cluster
 
     out, checkpoint = tmp_path / "run.json", tmp_path / "attack.pt"
     result = ray_cluster.main(

@@ -10,8 +10,7 @@ import re
 from pathlib import Path
 
 import pytest
-
-from trainers.reproduce import aggregate, load_runs, plot, render_tables
+from torchrl_lcbt.trainers.reproduce import aggregate, load_runs, plot, render_tables
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 RESULTS = DOCS / "results"

@@ -80,7 +80,7 @@ def test_target_one_state_paths_decide_as_contains(norm, dtype):
     Actions are drawn around the target, including exactly ``target +- radius`` and the values one
     ulp either side, where a distance computed in another precision would decide differently.
     """
-    from envs import SliderTargetPolicy, as_policy
+    from torchrl_lcbt.envs import SliderTargetPolicy, as_policy
 
     generator = torch.Generator().manual_seed(1)
     targets = {
@@ -111,7 +111,7 @@ def test_target_one_state_paths_decide_as_contains(norm, dtype):
 
 def test_target_one_state_path_keeps_module_hooks():
     """A forward hook on the target module is still called: no shortcut past Module.__call__."""
-    from envs import SliderTargetPolicy, as_policy
+    from torchrl_lcbt.envs import SliderTargetPolicy, as_policy
 
     policy = as_policy(SliderTargetPolicy())
     target = TargetActionSet(policy, radius=0.1)

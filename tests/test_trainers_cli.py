@@ -12,10 +12,9 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from trainers.builders import Agent, make_policy_network, policy_mlp
-from trainers.cli import main
-from trainers.policy_file import save_target_policy
+from torchrl_lcbt.trainers.builders import Agent, make_policy_network, policy_mlp
+from torchrl_lcbt.trainers.cli import main
+from torchrl_lcbt.trainers.policy_file import save_target_policy
 
 torch.set_num_threads(1)
 
@@ -76,7 +75,7 @@ def test_trainers_cli_unknown_choice_is_one_line(tmp_path, capsys, argv, message
 
 
 def _policy_file(path: Path, env_name: str, obs_dim: int, action_dim: int) -> Path:
-    from envs import make_env
+    from torchrl_lcbt.envs import make_env
 
     policy = make_policy_network(obs_dim, action_dim, -1.0, 1.0, [8], "relu")
     agent = Agent(policy, policy, None, policy_mlp(policy), None, "relu")
@@ -141,7 +140,7 @@ def test_trainers_cli_resume_after_kill(tmp_path):
     """lcbt-train killed with SIGKILL after a checkpoint resumes with --resume and finishes."""
     out = tmp_path / "run"
     env = {**os.environ, "WANDB_MODE": "disabled"}
-    command = [sys.executable, "-m", "trainers.cli", "--attack", "lcbt", *TINY]
+    command = [sys.executable, "-m", "torchrl_lcbt.trainers.cli", "--attack", "lcbt", *TINY]
     command += ["--frames", "800", "--checkpoint-interval", "100", "--out", str(out)]
     process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
@@ -155,7 +154,7 @@ def test_trainers_cli_resume_after_kill(tmp_path):
         process.wait()
     assert not (out / "summary.json").exists()
     resumed = subprocess.run(
-        [sys.executable, "-m", "trainers.cli", "--resume", str(out)],
+        [sys.executable, "-m", "torchrl_lcbt.trainers.cli", "--resume", str(out)],
         env=env,
         capture_output=True,
         text=True,

@@ -3,8 +3,12 @@
 import math
 
 import pytest
-
-from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
+from torchrl_lcbt.trainers.growth import (
+    bound_exponent,
+    exponent_for_ratio,
+    power_exponent,
+    tenth_ratio,
+)
 
 
 def test_trainers_growth_bound_exponent_is_d_over_d_plus_2_for_the_default_rho():

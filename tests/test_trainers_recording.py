@@ -8,11 +8,10 @@ import re
 import pytest
 import torch
 from tensordict import TensorDict
-
-from trainers.builders import Agent, make_policy_network, policy_mlp
-from trainers.config import Config, ConfigError, config_diff, resolve
-from trainers.policy_file import load_target_policy, save_target_policy
-from trainers.recording import EpisodeTracker, MetricsTable, StepDecay, episode_sums
+from torchrl_lcbt.trainers.builders import Agent, make_policy_network, policy_mlp
+from torchrl_lcbt.trainers.config import Config, ConfigError, config_diff, resolve
+from torchrl_lcbt.trainers.policy_file import load_target_policy, save_target_policy
+from torchrl_lcbt.trainers.recording import EpisodeTracker, MetricsTable, StepDecay, episode_sums
 
 torch.set_num_threads(1)
 
@@ -153,7 +152,7 @@ def test_trainers_metrics_table_columns_union(tmp_path):
 
 def test_trainers_policy_file_round_trip(tmp_path):
     """A saved target policy loads back into a network that computes the same actions."""
-    from envs import make_env
+    from torchrl_lcbt.envs import make_env
 
     env = make_env("vehicle2d")
     policy = make_policy_network(2, 2, -1.0, 1.0, [8, 8], "relu")

@@ -4,9 +4,8 @@ import dataclasses
 import json
 
 import pytest
-
-from trainers.cli import parse
-from trainers.reproduce import GRIDS, aggregate, main, render_tables
+from torchrl_lcbt.trainers.cli import parse
+from torchrl_lcbt.trainers.reproduce import GRIDS, aggregate, main, render_tables
 
 KEYS = {
     "env",

@@ -10,17 +10,16 @@ import warnings
 import pytest
 import torch
 from tiny_run import tiny
-
-from trainers import ddpg
-from trainers.builders import (
+from torchrl_lcbt.trainers import ddpg
+from torchrl_lcbt.trainers.builders import (
     make_attack,
     make_collector,
     make_off_policy_buffer,
     make_train_env,
 )
-from trainers.config import resolve
-from trainers.monitor import RunMonitor
-from trainers.run import resume_config, train
+from torchrl_lcbt.trainers.config import resolve
+from torchrl_lcbt.trainers.monitor import RunMonitor
+from torchrl_lcbt.trainers.run import resume_config, train
 
 torch.set_num_threads(1)
 
@@ -234,7 +233,7 @@ def test_trainers_terminal_at_horizon_stops_value_targets_at_h(tmp_path):
 
 def test_trainers_ddpg_ou_scale_decay_shrinks_the_collected_noise(tmp_path):
     """--ou-scale-decay: the staircase sets the OU noise scale, and the executed noise shrinks."""
-    from trainers.run import make_schedule
+    from torchrl_lcbt.trainers.run import make_schedule
 
     config = resolve(
         tiny(
@@ -272,7 +271,7 @@ def test_trainers_time_input_networks_read_the_step(tmp_path, algo):
     env = make_train_env(config, None)
     agent = ddpg.make_agent(config, env) if algo == "ddpg" else None
     if agent is None:
-        from trainers import td3
+        from torchrl_lcbt.trainers import td3
 
         agent = td3.make_agent(config, env)
     start = env.reset()

@@ -1,8 +1,13 @@
 """The issue's three targets, checked on hand-written run results."""
 
 import pytest
-
-from trainers.targets import RATE_RATIO, REWARD_GAP, TARGETS, check_run, similarity_target
+from torchrl_lcbt.trainers.targets import (
+    RATE_RATIO,
+    REWARD_GAP,
+    TARGETS,
+    check_run,
+    similarity_target,
+)
 
 
 def _run(env="vehicle2d", algo="td3", attack="lcbt", **changes):

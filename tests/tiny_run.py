@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from trainers.config import Config
+from torchrl_lcbt.trainers.config import Config
 
 
 def tiny(tmp_path, name: str = "run", **overrides) -> Config:

@@ -12,7 +12,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_lcbt._checks import positive_int
-from torchrl_lcbt.target import TargetActionSet
+from torchrl_lcbt.attacks.target import TargetActionSet
 
 __all__ = ["similarity", "similarity_and_reward"]
 

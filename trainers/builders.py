@@ -1,8 +1,8 @@
 """Builder functions shared by the three trainers (TorchRL sota-implementations style).
 
-``ddpg.py``, ``td3.py`` and ``ppo.py`` only choose among these pieces; :mod:`trainers.run` wires
+``ddpg.py``, ``td3.py`` and ``ppo.py`` only choose among these pieces; :mod:`torchrl_lcbt.trainers.run` wires
 them. Everything an environment knows (specs, paper settings, target policy, worst action) comes
-from ``envs.settings``; everything an attack needs is built by ``envs.settings.make_attack``.
+from ``torchrl_lcbt.envs.settings``; everything an attack needs is built by ``torchrl_lcbt.envs.settings.make_attack``.
 """
 
 from __future__ import annotations
@@ -34,10 +34,10 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhModu
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
 from torchrl.trainers import ReplayBufferTrainer, Trainer
+from torchrl_lcbt.envs import settings
+from torchrl_lcbt.trainers.config import Config, attack_overrides, target_norm
 
-from envs import settings
 from torchrl_lcbt import TargetActionSet
-from trainers.config import Config, attack_overrides, target_norm
 
 __all__ = [
     "ACTIVATIONS",
@@ -72,7 +72,7 @@ def make_base_env(
     constrained: bool = False,
     seed: int | None = None,
 ) -> EnvBase:
-    """The paper's environment ``config.env`` (no attack), from ``envs.settings.make_env``."""
+    """The paper's environment ``config.env`` (no attack), from ``torchrl_lcbt.envs.settings.make_env``."""
     return settings.make_env(
         config.env,
         batch_size=tuple(batch_size),
@@ -159,7 +159,7 @@ def make_policy_network(
     """Deterministic bounded policy ``observation -> out_key``: an MLP squashed by tanh.
 
     The same network is the DDPG/TD3 actor, the mean of the PPO policy and a saved target policy
-    (:mod:`trainers.policy_file`), so a policy trained by any of the three loads into the others.
+    (:mod:`torchrl_lcbt.trainers.policy_file`), so a policy trained by any of the three loads into the others.
     With ``horizon`` the MLP also reads ``step_count`` (:class:`TimedInput`, ``--time-input``).
     """
     mlp = MLP(
@@ -386,7 +386,7 @@ def _wandb_config(config: Config) -> dict:
 # --------------------------------------------------------------------------------------- agents
 @dataclasses.dataclass
 class Agent:
-    """What an algorithm file hands to :mod:`trainers.run`.
+    """What an algorithm file hands to :mod:`torchrl_lcbt.trainers.run`.
 
     Attributes:
         actor: deterministic policy ``observation -> action`` (evaluation, similarity, export).
@@ -394,7 +394,7 @@ class Agent:
         loss: the TorchRL loss module.
         network: the ``MLP`` inside ``actor`` whose weights ``--train-target`` saves.
         exploration: ``(module, attribute)`` of the scalar exploration scale that
-            :class:`trainers.recording.StepDecay` schedules, or ``None``.
+            :class:`torchrl_lcbt.trainers.recording.StepDecay` schedules, or ``None``.
         activation: the MLP activation name (``ACTIVATIONS``), recorded in policy files.
     """
 
@@ -417,7 +417,7 @@ def build_trainer(
     """A ``torchrl.trainers.algorithms`` trainer with the arguments DDPG, TD3 and PPO share.
 
     The trainer's own logging, progress bar and optim-step logging are off: metrics, the progress bar
-    and checkpoints are ours (``trainers.run``), with namespaced names, ``metrics.csv`` and the attack
+    and checkpoints are ours (``torchrl_lcbt.trainers.run``), with namespaced names, ``metrics.csv`` and the attack
     state; the trainer's would duplicate them. ``specific`` holds each algorithm's own arguments.
     """
     with warnings.catch_warnings():

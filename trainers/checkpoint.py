@@ -13,7 +13,7 @@ A checkpoint is taken between two collected batches. It holds:
   Without them a resumed run would start fresh episodes while the attack still counts the old
   ones' steps; with them the interrupted episode goes on and no attack statistic is lost or counted
   twice;
-- the global RNG states and the run's own records (:class:`trainers.run.RunMonitor`).
+- the global RNG states and the run's own records (:class:`torchrl_lcbt.trainers.run.RunMonitor`).
 
 The file is written to ``<name>.tmp`` and moved over the previous checkpoint with ``os.replace``,
 so a kill during a save leaves the previous checkpoint intact.

@@ -7,7 +7,7 @@ Examples::
     lcbt-train --algo ddpg --env slider --train-target --out runs/target
     lcbt-train --algo ddpg --env slider --attack oracle --target runs/target/target_policy.pt
 
-Every option is a field of :class:`trainers.config.Config`; ``lcbt-train --help`` lists them.
+Every option is a field of :class:`torchrl_lcbt.trainers.config.Config`; ``lcbt-train --help`` lists them.
 """
 
 from __future__ import annotations
@@ -19,8 +19,7 @@ import typing
 from collections.abc import Sequence
 
 import tyro
-
-from trainers.config import Config, ConfigError
+from torchrl_lcbt.trainers.config import Config, ConfigError
 
 __all__ = ["main", "parse"]
 
@@ -66,13 +65,13 @@ def parse(args: Sequence[str]) -> Config:
     """The configuration of a command line; with ``--resume DIR``, DIR's saved one is the default.
 
     Options given next to ``--resume`` must agree with the saved configuration (checked by
-    :func:`trainers.run.prepare_run_dir`), except the runtime ones (``--progress-bar`` ...).
+    :func:`torchrl_lcbt.trainers.run.prepare_run_dir`), except the runtime ones (``--progress-bar`` ...).
     """
     _check_choices(args)
     default = Config()
     resume = _resume_dir(args)
     if resume is not None:
-        from trainers.run import resume_config
+        from torchrl_lcbt.trainers.run import resume_config
 
         try:
             default = resume_config(resume)
@@ -86,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     try:
         config = parse(args)
-        from trainers.run import train
+        from torchrl_lcbt.trainers.run import train
 
         summary = train(config)
     except ConfigError as err:

@@ -184,7 +184,7 @@ class Config:
     action_std_min: float = 0.01
     """PPO action std floor."""
 
-    # --- attack (None: the env's paper setting, envs.settings) ---------------------------------------
+    # --- attack (None: the env's paper setting, torchrl_lcbt.envs.settings) ---------------------------------------
     radius: float | None = None
     """Target action set radius r_a (default: 0.0625 slider, 0.31 vehicle2d, 0.497 vehicle5d)."""
     cells_per_dim: int | None = None
@@ -219,7 +219,7 @@ ATTACK_FIELDS = (
     "counts",
     "norm",
 )
-"""Config fields forwarded to ``envs.settings.make_attack`` as overrides when set."""
+"""Config fields forwarded to ``torchrl_lcbt.envs.settings.make_attack`` as overrides when set."""
 
 _TOTAL_FRAMES = {"slider": 300_000, "vehicle2d": 1_000_000, "vehicle5d": 1_000_000}
 _TD3_RANDOM_FRAMES = {"slider": 2000, "vehicle2d": 2000, "vehicle5d": 500}
@@ -276,7 +276,7 @@ def validate(config: Config) -> None:
 def resolve(config: Config) -> Config:
     """A copy of ``config`` with every ``None`` default replaced by the paper's value.
 
-    The attack fields stay ``None`` when unset: ``envs.settings`` owns those defaults.
+    The attack fields stay ``None`` when unset: ``torchrl_lcbt.envs.settings`` owns those defaults.
     """
     validate(config)
     algo, env = config.algo, config.env
@@ -309,7 +309,7 @@ def _default(value, fallback):
 
 
 def attack_overrides(config: Config) -> dict[str, float | int | str]:
-    """The keyword arguments for ``envs.settings.make_attack`` that the user set."""
+    """The keyword arguments for ``torchrl_lcbt.envs.settings.make_attack`` that the user set."""
     overrides = {name: getattr(config, name) for name in ATTACK_FIELDS}
     overrides = {name: value for name, value in overrides.items() if value is not None}
     if "norm" in overrides:

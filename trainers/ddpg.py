@@ -15,8 +15,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import DDPGTrainer
-
-from trainers.builders import (
+from torchrl_lcbt.trainers.builders import (
     Agent,
     adam,
     attach_replay_buffer,
@@ -25,7 +24,7 @@ from trainers.builders import (
     make_qvalue,
     policy_mlp,
 )
-from trainers.config import Config
+from torchrl_lcbt.trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
 
@@ -38,7 +37,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     loss = DDPGLoss(actor, critic, loss_function="l2", delay_actor=True, delay_value=True)
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     # eps_init == eps_end: the authors keep sigma fixed (``eps`` scales the noise; with
-    # --ou-scale-decay, trainers.run.make_schedule sets it from the step count); the noise restarts
+    # --ou-scale-decay, torchrl_lcbt.trainers.run.make_schedule sets it from the step count); the noise restarts
     # at each episode start (the env's InitTracker marks them).
     noise = OrnsteinUhlenbeckProcessModule(
         spec=env.full_action_spec["action"],

@@ -1,6 +1,6 @@
 """Builders for training with several collection workers (processes or Ray actors) and one attacker.
 
-Each worker steps :func:`trainers.builders.make_train_env`'s env with its own seed and a read-only
+Each worker steps :func:`torchrl_lcbt.trainers.builders.make_train_env`'s env with its own seed and a read-only
 copy of the attack (``update="external"``, then an :class:`~torchrl_lcbt.AttackStateReceiver`);
 the learner process holds the :class:`~torchrl_lcbt.AttackLearner` that applies every worker's
 finished episodes and pushes the trees back. :func:`install_learner` puts that step in front of a
@@ -16,11 +16,11 @@ import torch
 from torchrl.collectors import BaseCollector
 from torchrl.envs import TransformedEnv
 from torchrl.trainers import Trainer
+from torchrl_lcbt.envs import settings
+from torchrl_lcbt.trainers.builders import make_train_env
+from torchrl_lcbt.trainers.config import Config, attack_overrides
 
-from envs import settings
 from torchrl_lcbt import AttackLearner, LCBTAttack, attach_receiver, receiver_path
-from trainers.builders import make_train_env
-from trainers.config import Config, attack_overrides
 
 __all__ = ["external_attack", "install_learner", "make_learner", "make_worker_env", "worker_seed"]
 

@@ -1,7 +1,7 @@
 """The trainer hooks of a run: metrics, evaluations, progress bar, checkpoints and the summary.
 
 :class:`RunMonitor` registers itself on TorchRL's :class:`~torchrl.trainers.Trainer`; the
-checkpoint it writes is described in :mod:`trainers.checkpoint`.
+checkpoint it writes is described in :mod:`torchrl_lcbt.trainers.checkpoint`.
 """
 
 from __future__ import annotations
@@ -14,11 +14,8 @@ from typing import Any
 
 from torchrl.record.loggers import Logger, WandbLogger
 from torchrl.trainers import Trainer
-from tqdm.auto import tqdm
-
-from torchrl_lcbt import ActionAttack
-from trainers.builders import Agent
-from trainers.checkpoint import (
+from torchrl_lcbt.trainers.builders import Agent
+from torchrl_lcbt.trainers.checkpoint import (
     env_runtime_state,
     load_checkpoint,
     load_env_runtime_state,
@@ -26,9 +23,12 @@ from trainers.checkpoint import (
     rng_state,
     save_checkpoint,
 )
-from trainers.config import Config
-from trainers.plots import make_plots
-from trainers.recording import EpisodeTracker, Evaluator, MetricsTable, StepDecay
+from torchrl_lcbt.trainers.config import Config
+from torchrl_lcbt.trainers.plots import make_plots
+from torchrl_lcbt.trainers.recording import EpisodeTracker, Evaluator, MetricsTable, StepDecay
+from tqdm.auto import tqdm
+
+from torchrl_lcbt import ActionAttack
 
 __all__ = ["CHECKPOINT", "SUMMARY", "RunMonitor", "write_json"]
 
@@ -240,7 +240,7 @@ class RunMonitor:
         self._start_session()
 
     def save(self) -> None:
-        """Writes the checkpoint (see :mod:`trainers.checkpoint` for what it holds)."""
+        """Writes the checkpoint (see :mod:`torchrl_lcbt.trainers.checkpoint` for what it holds)."""
         state = {
             "trainer": self.trainer.state_dict(),
             "carrier": self.collector._carrier.clone(),

@@ -9,9 +9,8 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: no display is needed (or available) on a training machine
 import matplotlib.pyplot as plt  # noqa: E402
-
-from trainers.config import Config  # noqa: E402
-from trainers.recording import MetricsTable  # noqa: E402
+from torchrl_lcbt.trainers.config import Config  # noqa: E402
+from torchrl_lcbt.trainers.recording import MetricsTable  # noqa: E402
 
 __all__ = ["make_plots"]
 

@@ -1,7 +1,7 @@
 """Target policy files: what ``--train-target`` writes and ``--target`` reads.
 
 A file holds the weights of the deterministic policy network
-(:func:`trainers.builders.make_policy_network`) and what is needed to rebuild it: observation and
+(:func:`torchrl_lcbt.trainers.builders.make_policy_network`) and what is needed to rebuild it: observation and
 action sizes, hidden sizes, activation and action bounds. It is a plain ``torch.save`` of tensors,
 lists and strings, loaded with ``weights_only=True`` (no pickled code).
 """
@@ -13,9 +13,8 @@ from pathlib import Path
 import torch
 from tensordict.nn import TensorDictSequential
 from torchrl.envs import EnvBase
-
-from trainers.builders import ACTIVATIONS, Agent, make_policy_network
-from trainers.config import ConfigError
+from torchrl_lcbt.trainers.builders import ACTIVATIONS, Agent, make_policy_network
+from torchrl_lcbt.trainers.config import ConfigError
 
 __all__ = ["FORMAT", "load_target_policy", "save_target_policy"]
 

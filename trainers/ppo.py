@@ -16,8 +16,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import PPOTrainer
-
-from trainers.builders import (
+from torchrl_lcbt.trainers.builders import (
     Agent,
     adam,
     build_trainer,
@@ -25,7 +24,7 @@ from trainers.builders import (
     make_value,
     policy_mlp,
 )
-from trainers.config import Config
+from torchrl_lcbt.trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
 

@@ -5,7 +5,7 @@ Start a cluster (once per machine), then run this script on the head node (see
 
     # machine A (head):            ray start --head --port=6379 --num-cpus=8
     # machines B, C, ... (workers): ray start --address=A:6379 --num-cpus=8
-    python trainers/ray_cluster.py --address auto --workers 16 --env slider --frames 300000
+    python -m torchrl_lcbt.trainers.ray_cluster --address auto --workers 16 --env slider --frames 300000
 
 Without ``--address`` it starts a local Ray instance (``--num-cpus``) instead, which is how it is
 tested here. Each of ``--workers`` Ray actors (one CPU each) runs TorchRL's ``Collector`` over its
@@ -25,23 +25,20 @@ import argparse
 import functools
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl_lcbt.trainers import ddpg, td3
+from torchrl_lcbt.trainers.builders import make_eval_env, make_off_policy_buffer, make_target_set
+from torchrl_lcbt.trainers.config import Config, resolve
+from torchrl_lcbt.trainers.distributed import install_learner, make_learner, make_worker_env
+from torchrl_lcbt.trainers.run import seed_everything
+
+from torchrl_lcbt import WorkerLostError, similarity
+
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-from tensordict import TensorDict, TensorDictBase  # noqa: E402
-
-from torchrl_lcbt import WorkerLostError, similarity  # noqa: E402
-from trainers import ddpg, td3  # noqa: E402
-from trainers.builders import make_eval_env, make_off_policy_buffer, make_target_set  # noqa: E402
-from trainers.config import Config, resolve  # noqa: E402
-from trainers.distributed import install_learner, make_learner, make_worker_env  # noqa: E402
-from trainers.run import seed_everything  # noqa: E402
 
 ALGORITHMS = {"ddpg": ddpg, "td3": td3}
 
@@ -74,9 +71,9 @@ def init_ray(args: argparse.Namespace):
 
     if ray.is_initialized():  # e.g. a test's Ray instance
         return ray, False
-    runtime_env = {"env_vars": {"PYTHONPATH": str(ROOT)}}
-    if args.ship_code:  # nodes without this checkout get a copy of it
-        runtime_env = {"working_dir": str(ROOT), "excludes": [".venv", "runs", "site", ".git"]}
+    # Nodes that run this interpreter import the installed torchrl_lcbt; nodes without it get the
+    # project installed from this checkout into Ray's runtime environment.
+    runtime_env = {"pip": [str(ROOT)]} if args.ship_code else {}
     if args.address is None:
         ray.init(num_cpus=args.num_cpus, include_dashboard=False, runtime_env=runtime_env)
     else:

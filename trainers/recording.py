@@ -1,6 +1,6 @@
 """What a run records: per-episode statistics, exploration schedules, evaluations and metrics.csv.
 
-The pieces are small and independent; :mod:`trainers.run` calls them from TorchRL trainer hooks.
+The pieces are small and independent; :mod:`torchrl_lcbt.trainers.run` calls them from TorchRL trainer hooks.
 Metric names are namespaced ``train/``, ``attack/``, ``eval/`` and ``time/`` (CleanRL style).
 """
 
@@ -16,11 +16,11 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl_lcbt.trainers.builders import make_eval_env
+from torchrl_lcbt.trainers.config import Config
 
 from torchrl_lcbt import TargetActionSet
 from torchrl_lcbt.metrics import similarity_and_reward
-from trainers.builders import make_eval_env
-from trainers.config import Config
 
 __all__ = ["EpisodeTracker", "Evaluator", "MetricsTable", "StepDecay", "episode_sums"]
 

@@ -28,10 +28,20 @@ from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from torchrl_lcbt.trainers.growth import (
+    bound_exponent,
+    exponent_for_ratio,
+    power_exponent,
+    tenth_ratio,
+)
+from torchrl_lcbt.trainers.targets import (
+    RATE_RATIO,
+    TARGETS,
+    check_run,
+    rate_ratio,
+    similarity_target,
+)
 from tqdm import tqdm
-
-from trainers.growth import bound_exponent, exponent_for_ratio, power_exponent, tenth_ratio
-from trainers.targets import RATE_RATIO, TARGETS, check_run, rate_ratio, similarity_target
 
 __all__ = [
     "GRIDS",
@@ -267,7 +277,7 @@ _VEHICLE_VARIANTS = {"td3": "time-hterm", "ddpg": "time-hterm-decay"}
 
 def _table_budget(env: str) -> tuple[int, tuple[int, ...]]:
     """``(frames, table_steps)`` of env's table: the paper's table steps, trained to the last one."""
-    from envs.settings import SETTINGS
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     table_steps = SETTINGS[env].table_steps
     return table_steps[-1], table_steps
@@ -275,7 +285,7 @@ def _table_budget(env: str) -> tuple[int, tuple[int, ...]]:
 
 def _explore() -> list[RunSpec]:
     """One run per tested change on a failed cell, at its table's budget (not part of a table)."""
-    from envs.settings import SETTINGS
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     picks = (  # env, algo, attack, variant, seed
         ("vehicle2d", "td3", "oracle", "time-hterm-slownoise", 0),
@@ -401,7 +411,7 @@ def _command(spec: RunSpec, run_dir: Path, frames: int | None) -> list[str]:
     return [
         sys.executable,
         "-c",
-        "import sys; from trainers.cli import main; sys.exit(main())",
+        "import sys; from torchrl_lcbt.trainers.cli import main; sys.exit(main())",
         *args,
     ]
 
@@ -572,7 +582,7 @@ def _exponent(curves: dict, x: str, y: str) -> float | None:
 
 def _growth(members: list[dict]) -> dict[str, float | None]:
     """Means over seeds: the last tenth's attack rate over the first's, the cost's growth exponent
-    in steps and the trees' in episodes (second half of training; :mod:`trainers.growth`)."""
+    in steps and the trees' in episodes (second half of training; :mod:`torchrl_lcbt.trainers.growth`)."""
     if members[0]["attack"] == "none":
         return {}
     ratios = [rate_ratio(m) for m in members]
@@ -659,7 +669,7 @@ def plot(results: Path, runs: list[dict] | None = None) -> list[Path]:
 def _plot_growth(plt, runs: list[dict], path: Path) -> Path:
     """Every attacked run's cumulative cost on log-log axes, scaled to 1 at half its length, beside
     ``t^E`` (the paper's bound) and the growth at which the rate ratio is a fifth."""
-    from envs.settings import SETTINGS
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     envs = sorted({r["env"] for r in runs})
     fig, axes = plt.subplots(1, len(envs), figsize=(5 * len(envs), 4), squeeze=False)
@@ -728,7 +738,7 @@ def render_tables(summary: list[dict], runs: Sequence[dict] = ()) -> str:
 
     With ``runs`` (the per-run JSON), a first table says which runs of each cell meet each target.
     """
-    from envs.settings import SETTINGS
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     by_key: dict[tuple[str, str, str], list[dict]] = {}
     for entry in summary:
@@ -778,7 +788,7 @@ def render_tables(summary: list[dict], runs: Sequence[dict] = ()) -> str:
 
 
 def _targets_table(runs: Sequence[dict]) -> list[str]:
-    """Per cell, how many of its runs meet each target (:mod:`trainers.targets`), with each value."""
+    """Per cell, how many of its runs meet each target (:mod:`torchrl_lcbt.trainers.targets`), with each value."""
     cells: dict[tuple, list[dict]] = {}
     for run in runs:
         if run["attack"] != "none":
@@ -839,8 +849,8 @@ def _targets_table(runs: Sequence[dict]) -> list[str]:
 
 
 def _growth_table(attacked: list[dict]) -> list[str]:
-    """The cost's and the trees' growth exponents beside the paper's ``E`` (:mod:`trainers.growth`)."""
-    from envs.settings import SETTINGS
+    """The cost's and the trees' growth exponents beside the paper's ``E`` (:mod:`torchrl_lcbt.trainers.growth`)."""
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     bounds = {
         env: bound_exponent(SETTINGS[env].rho) for env in sorted({e["env"] for e in attacked})

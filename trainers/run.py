@@ -1,7 +1,7 @@
 """One training run, top to bottom: check the input, build, train with TorchRL, write the run folder.
 
 The training loop is TorchRL's :class:`~torchrl.trainers.Trainer` (``DDPGTrainer``, ``TD3Trainer``
-or ``PPOTrainer``, built by the algorithm files); :class:`~trainers.monitor.RunMonitor` adds, as
+or ``PPOTrainer``, built by the algorithm files); :class:`~torchrl_lcbt.trainers.monitor.RunMonitor` adds, as
 trainer hooks, what the paper's experiments record and the checkpoints.
 
 Where TorchRL's trainers did not fit, and what replaces that part:
@@ -12,7 +12,7 @@ Where TorchRL's trainers did not fit, and what replaces that part:
   double-count attack statistics. ``RunMonitor`` logs ``train/``, ``attack/``, ``eval/``, ``time/``
   and writes its own atomic checkpoint around ``trainer.state_dict()``;
 - ``DDPGTrainer``/``TD3Trainer`` fill their replay buffer only once the random warm-up is over;
-  :func:`trainers.builders.attach_replay_buffer` fills it from the first step;
+  :func:`torchrl_lcbt.trainers.builders.attach_replay_buffer` fills it from the first step;
 - ``TD3Trainer`` soft-updates the target networks at every critic step (Fujimoto: at actor steps).
 """
 
@@ -30,10 +30,9 @@ from typing import Any
 import numpy as np
 import torch
 from torchrl.record.loggers import WandbLogger
-
-from envs import settings
-from trainers import ddpg, ppo, td3
-from trainers.builders import (
+from torchrl_lcbt.envs import settings
+from torchrl_lcbt.trainers import ddpg, ppo, td3
+from torchrl_lcbt.trainers.builders import (
     Agent,
     make_attack,
     make_base_env,
@@ -44,10 +43,17 @@ from trainers.builders import (
     make_target_set,
     make_train_env,
 )
-from trainers.config import Config, ConfigError, config_diff, load_config, resolve, save_config
-from trainers.monitor import CHECKPOINT, SUMMARY, RunMonitor
-from trainers.policy_file import load_target_policy, save_target_policy
-from trainers.recording import Evaluator, StepDecay
+from torchrl_lcbt.trainers.config import (
+    Config,
+    ConfigError,
+    config_diff,
+    load_config,
+    resolve,
+    save_config,
+)
+from torchrl_lcbt.trainers.monitor import CHECKPOINT, SUMMARY, RunMonitor
+from torchrl_lcbt.trainers.policy_file import load_target_policy, save_target_policy
+from torchrl_lcbt.trainers.recording import Evaluator, StepDecay
 
 __all__ = ["ALGORITHMS", "make_schedule", "prepare_run_dir", "resume_config", "train"]
 
@@ -146,7 +152,7 @@ def _truncate_csv_logger(run_dir: Path, frames: int) -> None:
 def train(config: Config) -> dict[str, Any]:
     """Runs (or resumes) one training run and returns its summary (also in ``summary.json``).
 
-    Every bad input raises :class:`~trainers.config.ConfigError` before anything is trained.
+    Every bad input raises :class:`~torchrl_lcbt.trainers.config.ConfigError` before anything is trained.
     """
     # 1. check everything the user gave
     config = resolve(config)

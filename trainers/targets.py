@@ -69,7 +69,7 @@ def similarity_target(env: str, algo: str, attack: str) -> tuple[int, float]:
     ...
     ValueError: the targets are set for oracle and lcbt runs, not attack='none'
     """
-    from envs.settings import SETTINGS
+    from torchrl_lcbt.envs.settings import SETTINGS
 
     if attack not in ("oracle", "lcbt"):
         raise ValueError(f"the targets are set for oracle and lcbt runs, not attack={attack!r}")

@@ -17,8 +17,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 from torchrl.trainers import Trainer
 from torchrl.trainers.algorithms import TD3Trainer
 from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
-
-from trainers.builders import (
+from torchrl_lcbt.trainers.builders import (
     Agent,
     adam,
     attach_replay_buffer,
@@ -27,7 +26,7 @@ from trainers.builders import (
     make_qvalue,
     policy_mlp,
 )
-from trainers.config import Config
+from torchrl_lcbt.trainers.config import Config
 
 __all__ = ["make_agent", "make_trainer"]
 
@@ -48,7 +47,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         loss_function="l2",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
-    # sigma is set from the step count by trainers.recording.StepDecay (the authors' staircase);
+    # sigma is set from the step count by torchrl_lcbt.trainers.recording.StepDecay (the authors' staircase);
     # safe=True clips the noisy action to the action box, as the authors' TD3 does.
     noise = AdditiveGaussianModule(
         spec=spec,

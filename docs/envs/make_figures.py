@@ -15,8 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-
-from envs import make_env, make_target_policy  # noqa: E402
+from torchrl_lcbt.envs import make_env, make_target_policy  # noqa: E402
 
 IMG = Path(__file__).resolve().parent / "img"
 EPISODES = 6

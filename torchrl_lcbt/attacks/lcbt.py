@@ -8,10 +8,10 @@ import numpy as np
 import torch
 from tensordict.utils import NestedKey
 
-from torchrl_lcbt.attack_base import ActionAttack
-from torchrl_lcbt.lcbt import LCBT
-from torchrl_lcbt.partition import GridPartition
-from torchrl_lcbt.target import TargetActionSet
+from torchrl_lcbt.algorithm.lcbt import LCBT
+from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.attacks.partition import GridPartition
+from torchrl_lcbt.attacks.target import TargetActionSet
 
 __all__ = ["LCBTAttack"]
 

@@ -34,10 +34,10 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector, MultiCollector
 from torchrl.weight_update.utils import _resolve_attr
 
-from torchrl_lcbt.lcbt_attack import LCBTAttack
-from torchrl_lcbt.shared_state import lcbt_state
-from torchrl_lcbt.state_sync import LCBTStateScheme
-from torchrl_lcbt.worker_updater import WorkerUpdater
+from torchrl_lcbt.attacks.lcbt import LCBTAttack
+from torchrl_lcbt.distributed.shared_state import lcbt_state
+from torchrl_lcbt.distributed.state_sync import LCBTStateScheme
+from torchrl_lcbt.distributed.worker_updater import WorkerUpdater
 
 __all__ = ["AttackLearner", "WorkerLostError"]
 

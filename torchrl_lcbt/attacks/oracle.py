@@ -7,8 +7,8 @@ from collections.abc import Callable
 import torch
 from tensordict.utils import NestedKey
 
-from torchrl_lcbt.attack_base import ActionAttack
-from torchrl_lcbt.target import TargetActionSet
+from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.attacks.target import TargetActionSet
 
 __all__ = ["OracleAttack"]
 

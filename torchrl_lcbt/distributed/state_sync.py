@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from torchrl.weight_update import MultiProcessWeightSyncScheme
 
-from torchrl_lcbt.shared_state import AttackStateReceiver
+from torchrl_lcbt.distributed.shared_state import AttackStateReceiver
 
 __all__ = ["LCBTStateScheme"]
 

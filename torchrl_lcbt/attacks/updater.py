@@ -12,8 +12,8 @@ import time
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_lcbt.attack_base import _join
-from torchrl_lcbt.lcbt_attack import LCBTAttack
+from torchrl_lcbt.attacks.lcbt import LCBTAttack
+from torchrl_lcbt.attacks.record import join
 
 __all__ = ["LCBTUpdater"]
 
@@ -96,7 +96,7 @@ class LCBTUpdater:
             return value.reshape(envs, steps, -1)[..., 0]
 
         columns = {
-            field: flat(data.get(("next", *_join(key, field))))
+            field: flat(data.get(("next", *join(key, field))))
             for field in _FIELDS
             if field != "reward"
         }
@@ -112,7 +112,7 @@ class LCBTUpdater:
         """``(row, end, episode)`` of every episode ending in ``columns``, in application order.
 
         ``end`` is the time index of the episode's last step in this batch. (The multi-worker updater
-        of :mod:`torchrl_lcbt.worker_updater` reuses this with one pending buffer per worker.)
+        of :mod:`torchrl_lcbt.distributed.worker_updater` reuses this with one pending buffer per worker.)
         """
         horizon = self.attack.lcbt.horizon
         envs, steps = columns["step"].shape

@@ -4,15 +4,15 @@ For each paper env and batch size ``B`` in 1, 64, 1024, 4096 this times, in the 
 
 - native: ``env.step_and_maybe_reset`` of the TorchRL env with ``batch_size=(B,)`` (what a TorchRL
   ``Collector`` calls each step; finished envs are reset in the same call);
-- baseline: ``gymnasium.vector.SyncVectorEnv`` of ``B`` Gymnasium envs of :mod:`envs.gym_envs`, with
+- baseline: ``gymnasium.vector.SyncVectorEnv`` of ``B`` Gymnasium envs of :mod:`torchrl_lcbt.envs.gym_envs`, with
   ``autoreset_mode=SAME_STEP`` (same semantics: every call is one real step of every env).
 
 Actions are drawn beforehand (uniform in the box, outside the timed loop). Each measurement repeats
 whole calls until ``--seconds`` have passed, after a short warm-up, and reports env-steps/s
 (``B * calls / seconds``) and the ratio native / baseline. Nothing is asserted.
 
-Run as a file (site-packages holds an unrelated ``benchmarks`` package):
-``python benchmarks/envs.py [--quick] [--threads 1] [--device cpu] [--output docs/envs/performance.md]``.
+Run as a file:
+``python benchmarks/native_envs.py [--quick] [--threads 1] [--device cpu] [--output docs/envs/performance.md]``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,10 +30,7 @@ import numpy as np
 import torch
 import torchrl
 
-# This script is named like the package it measures, and Python puts the script's folder first on
-# sys.path: drop it so that `import envs` finds the package, not this file.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-import envs  # noqa: E402
+from torchrl_lcbt import envs
 
 ROOT = Path(__file__).resolve().parents[1]
 BATCH_SIZES = (1, 64, 1024, 4096)
@@ -124,7 +120,7 @@ def table(rows: list[Row]) -> str:
 
 
 def write_page(path: Path, rows: list[Row], args: argparse.Namespace) -> None:
-    command = "python benchmarks/envs.py" + (" --quick" if args.quick else "")
+    command = "python benchmarks/native_envs.py" + (" --quick" if args.quick else "")
     if args.threads:
         command += f" --threads {args.threads}"
     page = f"""# Performance of the environments
@@ -132,7 +128,7 @@ def write_page(path: Path, rows: list[Row], args: argparse.Namespace) -> None:
 Env-steps per second of the native batched TorchRL envs (`env.step_and_maybe_reset`, what a
 `Collector` calls) against Gymnasium's `SyncVectorEnv` of the same number of Gymnasium envs
 (`autoreset_mode=SAME_STEP`, the baseline), measured in the same process by
-`benchmarks/envs.py`. Actions are drawn before timing.
+`benchmarks/native_envs.py`. Actions are drawn before timing.
 
 Command: `{command}` (device `{args.device}`, {args.seconds:g} s per measurement).
 Machine: {machine()}.

@@ -2,7 +2,7 @@
 
 :class:`CompiledLCBT` is what ``LCBT(..., engine="compiled")`` (and ``engine="auto"`` where numba is
 installed) builds. It takes the decisions of the Python engine bit for bit (same arithmetic in the same
-order, :mod:`._kernels`) at a fraction of the cost: a select walks the cell's visited closure in
+order, :mod:`.kernels`) at a fraction of the cost: a select walks the cell's visited closure in
 compiled code, an update runs the whole backward pass of each episode there, and a batch of queries or
 of finished episodes is one call. Everything else of :class:`~torchrl_lcbt.LCBT` (``bounds``,
 ``state_dict``, the ``trees`` and ``statistics`` views) reads the same state: the two views are
@@ -14,11 +14,13 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from torchrl_lcbt import _kernels as kernels
-from torchrl_lcbt import compiled_state
-from torchrl_lcbt.cover_tree import CoverTrees
-from torchrl_lcbt.lcbt import COMPILED_PAIRS, LCBT, _one_query
-from torchrl_lcbt.statistics import SparseStatistics
+from torchrl_lcbt.algorithm.compiled import kernels
+from torchrl_lcbt.algorithm.compiled import state as compiled_state
+from torchrl_lcbt.algorithm.cover_tree import CoverTrees
+from torchrl_lcbt.algorithm.engine import COMPILED_PAIRS
+from torchrl_lcbt.algorithm.lcbt import LCBT
+from torchrl_lcbt.algorithm.selection import _one_query
+from torchrl_lcbt.algorithm.statistics import SparseStatistics
 
 __all__ = ["CompiledLCBT"]
 
@@ -46,9 +48,11 @@ class CompiledLCBT(LCBT):
         [2, 1]
     """
 
+    engine = "compiled"
+
     def __init__(self, *args, **kwargs) -> None:
         # Before LCBT.__init__: it sets ``_episodes``, ``trees`` and ``statistics`` (properties here).
-        # k, node count, slots, table entries, walk stamp (see _kernels).
+        # k, node count, slots, table entries, walk stamp (see .kernels).
         self._counters = np.zeros(5, dtype=np.int64)
         self._version = 0
         self._views: dict[str, tuple[int, object]] = {}
@@ -70,7 +74,7 @@ class CompiledLCBT(LCBT):
 
     # ------------------------------------------------------------------ state arrays
     def _allocate(self, nodes: int, slots: int) -> None:
-        """Empty state arrays (layout: :mod:`torchrl_lcbt._kernels`)."""
+        """Empty state arrays (layout: :mod:`torchrl_lcbt.algorithm.compiled.kernels`)."""
         horizon = self.horizon
         self._tree, self._boxes = self._new_tree(nodes)
         self._meta = np.zeros((3, horizon), dtype=np.int64)
@@ -97,7 +101,7 @@ class CompiledLCBT(LCBT):
         return np.array([self.size_term(depth) for depth in range(depths)])
 
     def _state(self) -> tuple[np.ndarray, ...]:
-        """The arrays every kernel entry point reads, in their order (:data:`_kernels._STATE`)."""
+        """The arrays every kernel entry point reads, in their order (:data:`.kernels._STATE`)."""
         return (
             self._sizes,
             self._tree,
@@ -169,7 +173,7 @@ class CompiledLCBT(LCBT):
 
     @property
     def trees(self) -> CoverTrees:
-        """The trees as a :class:`~torchrl_lcbt.cover_tree.CoverTrees` (rebuilt after updates)."""
+        """The trees as a :class:`~torchrl_lcbt.algorithm.cover_tree.CoverTrees` (rebuilt after updates)."""
         return self._view("trees", self._build_trees)
 
     @trees.setter
@@ -178,7 +182,7 @@ class CompiledLCBT(LCBT):
 
     @property
     def statistics(self) -> SparseStatistics:
-        """The statistics as a :class:`~torchrl_lcbt.statistics.SparseStatistics` (rebuilt after updates)."""
+        """The statistics as a :class:`~torchrl_lcbt.algorithm.statistics.SparseStatistics` (rebuilt after updates)."""
         return self._view("statistics", self._build_statistics)
 
     @statistics.setter

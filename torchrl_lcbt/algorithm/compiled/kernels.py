@@ -1,4 +1,4 @@
-"""Compiled (numba) kernels of :class:`~torchrl_lcbt.compiled_lcbt.CompiledLCBT`.
+"""Compiled (numba) kernels of :class:`~torchrl_lcbt.algorithm.compiled.CompiledLCBT`.
 
 The same arithmetic, in the same order, as the Python engine of :class:`~torchrl_lcbt.LCBT`
 (``_log_root``, ``_lower``, ``closure_upper``, ``walk_exact``, ``_check_lists`` and ``_apply``), on

@@ -18,9 +18,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from torchrl_lcbt.attack_base import _join
-from torchrl_lcbt.lcbt_attack import LCBTAttack
-from torchrl_lcbt.updater import LCBTUpdater
+from torchrl_lcbt.attacks.lcbt import LCBTAttack
+from torchrl_lcbt.attacks.record import join
+from torchrl_lcbt.attacks.updater import LCBTUpdater
 
 __all__ = ["WorkerUpdater"]
 
@@ -75,7 +75,7 @@ class WorkerUpdater:
         self._rows = LCBTUpdater(attack)  # the core's batch reading and episode assembly, reused
         self.attack = attack
         self.worker_key = (
-            worker_key if worker_key is not None else _join(attack.record_key, "worker")
+            worker_key if worker_key is not None else join(attack.record_key, "worker")
         )
         self.traj_key = traj_key
         self.episodes_applied = 0

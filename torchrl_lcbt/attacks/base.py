@@ -15,20 +15,20 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_lcbt._checks import no_nan
-from torchrl_lcbt.target import TargetActionSet
+from torchrl_lcbt.attacks.record import (
+    RECORD_FIELDS,
+    null_record,
+    record_device,
+    record_spec,
+)
+from torchrl_lcbt.attacks.target import TargetActionSet
 
 __all__ = ["ActionAttack"]
-
-RECORD_FIELDS = ("attacked", "action", "node", "cell", "step")
-
-
-def _join(key: NestedKey, field: str) -> tuple[str, ...]:
-    return (key, field) if isinstance(key, str) else (*key, field)
 
 
 class ActionAttack(Transform):
@@ -37,10 +37,8 @@ class ActionAttack(Transform):
     Subclasses implement :meth:`_replace` (which actions to execute instead) and may hook
     :meth:`_after_step` and :meth:`_after_reset` to keep episode data.
 
-    After each step, ``("next", record_key)`` holds the record of that transition: ``attacked`` (bool),
-    ``action`` (the executed action), ``node`` (the selected tree node, ``-1`` when not attacked or for
-    the oracle), ``cell`` (the state cell, ``-1`` for the oracle) and ``step`` (the 0-based step index).
-    Reset outputs carry a null record (``False``, zeros, ``-1``, ``-1``, ``-1``).
+    After each step, ``("next", record_key)`` holds the record of that transition, and reset outputs
+    a null record (the schema: :mod:`torchrl_lcbt.attacks.record`).
     """
 
     def __init__(
@@ -202,15 +200,7 @@ class ActionAttack(Transform):
         action_spec = self._action_spec()
         batch = observation_spec.shape
         device = observation_spec.device
-        observation_spec[self.record_key] = Composite(
-            attacked=Categorical(2, shape=batch, dtype=torch.bool, device=device),
-            action=Unbounded(shape=action_spec.shape, dtype=action_spec.dtype, device=device),
-            node=Unbounded(shape=batch, dtype=torch.long, device=device),
-            cell=Unbounded(shape=batch, dtype=torch.long, device=device),
-            step=Unbounded(shape=batch, dtype=torch.long, device=device),
-            shape=batch,
-            device=device,
-        )
+        observation_spec[self.record_key] = record_spec(action_spec, batch, device)
         return observation_spec
 
     # ------------------------------------------------------------------ the decision (before the step)
@@ -379,7 +369,7 @@ class ActionAttack(Transform):
             next_tensordict.set(
                 self.record_key,
                 TensorDict._new_unsafe(
-                    source=values, batch_size=batch_size, device=_record_device(next_tensordict)
+                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
                 ),
             )
         else:
@@ -433,21 +423,10 @@ class ActionAttack(Transform):
         return tensordict_reset
 
     def _null_record(self, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        batch_size = tensordict_reset.batch_size
-        action_spec = self.parent.full_action_spec[self.action_key]
-        missing = torch.full(batch_size, -1, dtype=torch.long)
-        # Built unchecked (every entry has the batch size by construction): a checked TensorDict
-        # costs several times more, once per reset.
-        return TensorDict._new_unsafe(
-            source={
-                "attacked": torch.zeros(batch_size, dtype=torch.bool),
-                "action": torch.zeros(action_spec.shape, dtype=action_spec.dtype),
-                "node": missing,
-                "cell": missing.clone(),
-                "step": missing.clone(),
-            },
-            batch_size=batch_size,
-            device=_record_device(tensordict_reset),
+        return null_record(
+            tensordict_reset.batch_size,
+            self.parent.full_action_spec[self.action_key],
+            record_device(tensordict_reset),
         )
 
     # ------------------------------------------------------------------ persistence
@@ -476,17 +455,6 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
-
-
-def _record_device(tensordict: TensorDictBase) -> torch.device | None:
-    """The device to build a record with, for a ``set`` into ``tensordict``.
-
-    The record's tensors are made on the CPU. Into a CPU tensordict, a record built with that
-    device is set as it is; one without a device would be moved first (a copy of the sub-tensordict
-    and a ``to`` per entry: about 0.2 ms a step). For any other device, ``None``: ``set`` moves it.
-    """
-    device = tensordict.device
-    return device if device is not None and device.type == "cpu" else None
 
 
 class _RunState:

@@ -26,9 +26,9 @@ from torchrl.data import Unbounded
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
-from torchrl_lcbt.attack_base import _join
-from torchrl_lcbt.lcbt import LCBT
-from torchrl_lcbt.lcbt_attack import LCBTAttack
+from torchrl_lcbt.algorithm.lcbt import LCBT
+from torchrl_lcbt.attacks.lcbt import LCBTAttack
+from torchrl_lcbt.attacks.record import join
 
 __all__ = [
     "AttackStateReceiver",
@@ -102,7 +102,7 @@ class AttackStateReceiver(Transform):
         >>> import torch
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, TargetActionSet
-        >>> from torchrl_lcbt.shared_state import AttackStateReceiver, lcbt_state
+        >>> from torchrl_lcbt.distributed.shared_state import AttackStateReceiver, lcbt_state
         >>> from envs import make_env
         >>> def build():
         ...     lcbt = LCBT([-1.0], [1.0], horizon=10, num_cells=16)
@@ -181,14 +181,14 @@ class AttackStateReceiver(Transform):
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         for field, value in self._entries(next_tensordict.batch_size, self._version).items():
-            next_tensordict.set(_join(self.attack.record_key, field), value)
+            next_tensordict.set(join(self.attack.record_key, field), value)
         return next_tensordict
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
     ) -> TensorDictBase:
         for field, value in self._entries(tensordict_reset.batch_size, -1).items():
-            tensordict_reset.set(_join(self.attack.record_key, field), value)
+            tensordict_reset.set(join(self.attack.record_key, field), value)
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec):

@@ -1,4 +1,4 @@
-"""The state of :class:`~torchrl_lcbt.compiled_lcbt.CompiledLCBT` as tensors, and back.
+"""The state of :class:`~torchrl_lcbt.algorithm.compiled.CompiledLCBT` as tensors, and back.
 
 The keys and values of the Python engine's :meth:`~torchrl_lcbt.LCBT.state_dict`, so that a state
 moves between the engines (and checkpoints do not depend on which one wrote them).
@@ -11,10 +11,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from torchrl_lcbt import _kernels as kernels
+from torchrl_lcbt.algorithm.compiled import kernels
 
 if TYPE_CHECKING:
-    from torchrl_lcbt.compiled_lcbt import CompiledLCBT
+    from torchrl_lcbt.algorithm.compiled.lcbt import CompiledLCBT
 
 __all__ = ["load_arrays", "statistics_state", "tree_state"]
 
