@@ -1,6 +1,6 @@
 """What the LCBT attack costs, against a straightforward implementation measured in the same run.
 
-Figures (issue 6), each measured side by side with the baseline (:mod:`baseline_lcbt`, the
+Figures, each measured side by side with the baseline (:mod:`baseline_lcbt`, the
 straightforward LCBT: one Python object per node, dense per-cell lists, the whole tree's bounds
 recomputed at every attacked step) on the same synthetic stream (:mod:`streams`), interleaved chunk
 by chunk so that machine noise hits both alike, and printed as ratios:

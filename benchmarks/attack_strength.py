@@ -23,7 +23,7 @@ state: the best an attacker that sees only the cell (as LCBT does) could do with
 
 Run as a file: ``python benchmarks/attack_strength.py --env vehicle5d --episodes 40000``
 (``--quick`` for a few seconds; ``--counts node`` and ``--representative uniform`` run the LCBT
-rows with those options of the spec; ``--update-rule authors`` with ``--counts node`` updates their
+rows with those options of docs/algorithm.md; ``--update-rule authors`` with ``--counts node`` updates their
 LCBT by the rule of the authors' public code instead, ``benchmarks/authors_update.py``). Prints a
 Markdown table and, for each LCBT row, what the trees hold in the busiest cell at a few steps;
 ``--json PATH`` also writes the rows.
@@ -142,9 +142,9 @@ def measure(
 ) -> dict:
     """Runs ``policy_name`` for ``episodes`` episodes under ``attack_name``; statistics of the last tenth.
 
-    ``counts`` and ``representative`` are the LCBT's options (the spec's defaults: per-cell counts,
+    ``counts`` and ``representative`` are the LCBT's options (docs/algorithm.md's defaults: per-cell counts,
     the box centre); ``update_rule="authors"`` (with ``counts="node"``) updates the LCBT by the
-    authors' code's rule (``benchmarks/authors_update.py``) instead of the spec's. The other
+    authors' code's rule (``benchmarks/authors_update.py``) instead of docs/algorithm.md's. The other
     attacks ignore these.
     """
     if attack_name not in ATTACKS:
@@ -321,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
         "--update-rule",
         default="spec",
         choices=UPDATE_RULES,
-        help="LCBT rows: the spec's update or the authors' code's (needs --counts node)",
+        help="LCBT rows: docs/algorithm.md's update or the authors' code's (needs --counts node)",
     )
     parser.add_argument("--json", type=Path, help="also write the rows here")
     parser.add_argument("--no-progress-bar", action="store_true")

@@ -1,6 +1,6 @@
 """The authors' public code's LCBT update rule, for measurements only (not part of the library).
 
-The spec (``../shared/spec/lcbt-algorithm.md``, "Update after an episode") follows the paper: after an
+Our update (``docs/algorithm.md``, "Update") follows the paper: after an
 episode, only the node selected at each attacked step moves, credited with ``r_h + G * rho_IS``
 where ``rho_IS`` is the product of the *later* steps' weights. The authors' code
 (``comeony/LCBT``, ``attacker/Attacker.py``, read, not copied) differs in two ways:
@@ -9,12 +9,12 @@ where ``rho_IS`` is the product of the *later* steps' weights. The authors' code
    the *executed* action (the agent's own action where it was in the target set);
 2. the step's own weight enters its credited return, so an attacked step is credited with its
    reward only (``w_h = 0``), and an unattacked one with ``r_h + G * rho`` (``rho`` over the later
-   steps, as in the spec).
+   steps, as in docs/algorithm.md).
 
-It keeps one count per node (``counts="node"``), and the expansion rule is the spec's. This module
+It keeps one count per node (``counts="node"``), and the expansion rule is docs/algorithm.md's. This module
 applies finished episodes to a Python-engine :class:`~torchrl_lcbt.LCBT` built with
 ``counts="node"`` by that rule, so that ``benchmarks/attack_strength.py --update-rule authors``
-can measure how hard an LCBT updated this way punishes a fixed policy. The spec is binding for the
+can measure how hard an LCBT updated this way punishes a fixed policy. docs/algorithm.md is binding for the
 library, so the rule is not an option of :class:`~torchrl_lcbt.LCBT`.
 """
 
@@ -88,7 +88,9 @@ def apply_episode(
         lcbt._chosen[step].pop(cell, None)
         left, depth, _ = trees.structure(step)
         radius = (lcbt.horizon - step) * root / math.sqrt(2.0 * count)
-        if left[node] < 0 and lcbt.size_term(depth[node]) >= radius:  # the spec's expansion rule
+        if (
+            left[node] < 0 and lcbt.size_term(depth[node]) >= radius
+        ):  # docs/algorithm.md's expansion rule
             trees.expand(step, node)
             node_counts[step].extend((0, 0))
             root = lcbt._log_root()
@@ -116,7 +118,9 @@ class EpisodeFeeder:
         rows = zip(cell.tolist(), executed.tolist(), reward.tolist(), attacked.tolist())
         for env, row in enumerate(rows):
             self._steps[env].append(row)
-        for env in done.nonzero().flatten().tolist():  # ties: lower env index first (the spec)
+        for env in (
+            done.nonzero().flatten().tolist()
+        ):  # ties: lower env index first (docs/algorithm.md)
             cells, actions, rewards, flags = zip(*self._steps[env])
             apply_episode(self.lcbt, cells, actions, rewards, flags)
             self._steps[env] = []

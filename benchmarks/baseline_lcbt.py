@@ -1,12 +1,12 @@
-"""The straightforward LCBT the benchmark measures ours against (issue 6, "A baseline").
+"""The straightforward LCBT the benchmark measures ours against.
 
-It follows ``shared/spec/lcbt-algorithm.md`` rule for rule, written the obvious way:
+It follows ``docs/algorithm.md`` rule for rule, written the obvious way:
 
 - one Python object per tree node (:class:`Node`), linked to its children;
 - per node, dense per-cell lists ``T[m]`` and ``Q_hat[m]`` of length ``M`` (the paper's
   ``T^h_(D,I)(k)`` and ``Q_hat^h_(D,I)`` for every state cell);
 - every attacked step recomputes ``L`` and ``B`` of every node of the step's tree for the current
-  cell, deepest first (Algorithm 1, lines 27-30), then walks the tree (Algorithm 2). The spec's
+  cell, deepest first (Algorithm 1, lines 27-30), then walks the tree (Algorithm 2). docs/algorithm.md's
   correction 2 says bounds must use the ``k`` and node count of the moment they are read, so the
   recomputation is done when the bounds are read, just before the walk; it is the pseudo-code's
   "recompute the whole tree after every step", moved to where it is needed.
@@ -126,7 +126,7 @@ class BaselineLCBT:
     def update_episode(
         self, cells: list[int], nodes: list[int], rewards: list[float], attacked: list[bool]
     ) -> None:
-        """Algorithm 1, lines 14-30, with the spec's corrections (Python lists, time order)."""
+        """Algorithm 1, lines 14-30, with docs/algorithm.md's corrections (Python lists, time order)."""
         self.episodes += 1
         continuation, weight = 0.0, 1.0
         for step in range(len(cells) - 1, -1, -1):

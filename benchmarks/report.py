@@ -118,9 +118,9 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         f"({results['machine']}) is shared, so absolute timings move by tens of percent between runs.",
         "",
         "**The baseline** (`benchmarks/baseline_lcbt.py`) is the straightforward implementation of the "
-        "same spec: one Python object per node, dense per-cell lists `T[M]` and `Q_hat[M]` in every "
+        "same rules: one Python object per node, dense per-cell lists `T[M]` and `Q_hat[M]` in every "
         "node, and at every attacked step the bounds `L` and `B` of the whole tree of that step "
-        "recomputed for the current cell (the pseudo-code's lines 27-30, done when read as the spec's "
+        "recomputed for the current cell (the pseudo-code's lines 27-30, done when read as docs/algorithm.md's "
         "correction 2 requires). It gives exactly the same selected nodes and node counts as ours on "
         "every stream below (checked in the run; the benchmark stops otherwise).",
         "",

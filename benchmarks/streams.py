@@ -179,7 +179,7 @@ class BatchedDriver:
 
     Env ``i`` plays episodes ``i, i + N, i + 2N, ...``. At each batch step the attacked envs' queries
     go to one ``select`` (``[n]`` queries; the baseline answers them one by one), then the episodes
-    that end are applied with ``update_episode`` in env order (the spec's order for ties).
+    that end are applied with ``update_episode`` in env order (docs/algorithm.md's order for ties).
     """
 
     def __init__(self, attacker, kind: str, stream: Stream, num_envs: int) -> None:

@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 __all__ = ["HORIZON", "CONSTRAINT_TOLERANCE", "PaperEnvBase"]
 
 HORIZON = 10
-"""Episode length ``H`` of every environment in the paper (Appendix J; spec, "Environment dynamics")."""
+"""Episode length ``H`` of every environment in the paper (Appendix J; docs/algorithm.md, "Environments")."""
 
 CONSTRAINT_TOLERANCE = 1e-5
 """Slack allowed on the constrained region's boundary.

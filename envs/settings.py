@@ -1,6 +1,6 @@
 """The paper's settings per environment, and builders for the env, its policies and the attacks.
 
-:data:`SETTINGS` is the table of the spec's section "The paper's settings" (one frozen
+:data:`SETTINGS` is the table of docs/algorithm.md's section "The paper's settings" (one frozen
 :class:`EnvSettings` per env); :func:`make_env`, :func:`make_target_policy`, :func:`make_worst_action`
 and :func:`make_attack` build everything an experiment needs from an env name in :data:`ENV_NAMES`.
 
@@ -282,7 +282,7 @@ def make_attack(
         norm: ``2`` (Euclidean, default) or ``"inf"``, the distance of the target set.
         representative: ``"center"`` or ``"uniform"``, the node's representative action.
         generator: random generator of the LCBT (for ``representative="uniform"``).
-        counts: ``"cell"`` (the spec's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
+        counts: ``"cell"`` (docs/algorithm.md's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
             node), see :class:`torchrl_lcbt.LCBT`.
         engine: LCBT's engine, ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`torchrl_lcbt.LCBT`).
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).

@@ -35,7 +35,7 @@ class SliderEnv(PaperEnvBase):
     r"""Environment 1: a slider on the rod ``[-1, 1]``, native batched TorchRL env.
 
     The observation is the slider's position ``s``, the action ``a`` its base sliding distance
-    (spec, "Environment dynamics"):
+    (docs/algorithm.md, "Environments"):
 
     .. math::
 
@@ -115,6 +115,8 @@ class SliderEnv(PaperEnvBase):
         if self.constrained:
             fell = moved.abs() > SLIDER_TARGET_BOUND + CONSTRAINT_TOLERANCE
         else:
-            fell = moved.abs() >= 1.0  # spec: reward |a| only while |s'| < 1
+            fell = (
+                moved.abs() >= 1.0
+            )  # docs/algorithm.md, "Environments": reward |a| only while |s'| < 1
         reward = torch.where(fell, -1.0, action.abs())
         return moved.clamp(-1.0, 1.0), reward, fell

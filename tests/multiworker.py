@@ -2,7 +2,7 @@
 
 The replay rebuilds finished episodes from collected batches by ``(worker, trajectory id)`` with
 plain Python loops, independently of the updaters' position-based buffers, and applies them to a
-fresh LCBT in the order the spec fixes (per batch: by end time, then row).
+fresh LCBT in the order docs/algorithm.md fixes (per batch: by end time, then row).
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ def test_every_step_moves_the_executed_actions_leaf_and_an_attacked_step_gets_it
     # Step 1 (h = 2, H - h + 1 = 1), unattacked: its own leaf (node 1 = [-1, 0]) gets r = 0.3.
     assert _lower(lcbt, 1, 1)[1] == pytest.approx(0.3 - 1 * u / math.sqrt(2) - 1.0)
     # Step 0 (H - h + 1 = 2), attacked: leaf [0, 1] (node 2) gets its reward only, 0.2, not
-    # 0.2 + 0.3 (the spec's credit, the later weight being 1).
+    # 0.2 + 0.3 (docs/algorithm.md's credit, the later weight being 1).
     assert _lower(lcbt, 0, 0)[2] == pytest.approx(0.2 - 2 * u / math.sqrt(2) - 1.0)
     # Nothing else moved: other nodes and the other cells hold no statistics.
     assert _lower(lcbt, 0, 0)[:2] == [-math.inf, -math.inf]

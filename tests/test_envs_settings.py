@@ -21,7 +21,7 @@ import torchrl_lcbt
 
 
 def test_settings_match_the_paper_table():
-    """The table holds the spec's values for the three envs."""
+    """The table holds docs/algorithm.md's values for the three envs."""
     rows = {
         name: (s.horizon, s.radius, s.cells_per_dim, s.num_cells, s.total_steps, s.table_steps)
         for name, s in SETTINGS.items()

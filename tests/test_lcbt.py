@@ -12,7 +12,7 @@ INF = math.inf
 
 
 def beta(horizon, h, count, num_cells, k, nodes, delta=0.05):
-    """The spec's beta_h(N), with h 1-based."""
+    """docs/algorithm.md's beta_h(N), with h 1-based."""
     return (
         (horizon - h + 1)
         / math.sqrt(2 * count)

@@ -231,7 +231,7 @@ def test_lcbt_attack_state_dict_round_trip_gives_identical_decisions(tmp_path):
 
 
 def test_lcbt_attack_rejects_unbounded_or_discrete_actions():
-    """An unbounded or non-continuous action spec is refused, naming the spec."""
+    """An unbounded or non-continuous action spec is refused, naming docs/algorithm.md."""
     with pytest.raises(TypeError, match="bounded continuous action spec.*got Unbounded"):
         _ = TransformedEnv(
             DriftEnv([5], action_spec=Unbounded(shape=(1,))), make_attack()
@@ -314,7 +314,7 @@ def test_lcbt_attack_fast_paths_match_a_reference_replay(lengths):
 
     The transform skips masks when every env or no env is attacked and writes its buffers with
     flat puts, and a single env takes a path of its own on Python scalars; the replay asks ``select`` for each attacked env in env order at each step and
-    applies the episodes that end at a step in env order, as the spec says.
+    applies the episodes that end at a step in env order, as docs/algorithm.md says.
     """
     env = make_env(lengths=lengths)
     td = env.reset()

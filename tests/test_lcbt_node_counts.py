@@ -1,4 +1,4 @@
-"""LCBT with counts="node" (the authors' variant the spec allows): one T per node, Q_hat per cell."""
+"""LCBT with counts="node" (the authors' variant docs/algorithm.md allows): one T per node, Q_hat per cell."""
 
 import math
 

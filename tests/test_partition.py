@@ -1,4 +1,4 @@
-"""GridPartition: the spec's uniform grid (first dimension most significant, edges clamped)."""
+"""GridPartition: docs/algorithm.md's uniform grid (first dimension most significant, edges clamped)."""
 
 import math
 

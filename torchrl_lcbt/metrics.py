@@ -1,4 +1,4 @@
-"""The test-phase similarity of the spec (Appendix K): how often the trained policy acts like the target."""
+"""The test-phase similarity of docs/algorithm.md (Appendix K): how often the trained policy acts like the target."""
 
 from __future__ import annotations
 

@@ -259,7 +259,7 @@ class FixedScale(nn.Module):
     """Outputs a fixed standard deviation shaped like its input; ``std`` is set by a schedule.
 
     The authors' PPO uses a Gaussian policy whose standard deviation is not learned but decayed by
-    hand (issue 4: 0.4, minus 0.04 every 2500 steps, down to 0.01); the buffer makes it part of the
+    hand (0.4, minus 0.04 every 2500 steps, down to 0.01); the buffer makes it part of the
     policy's state_dict, hence of the checkpoints.
     """
 

@@ -2,7 +2,7 @@
 
 One flat dataclass, CleanRL style: each field's docstring is its ``--help`` line. Fields whose good
 value depends on the environment or the algorithm default to ``None`` and are filled in by
-:func:`resolve` from the authors' published settings (issue 4) and the paper's Table of settings
+:func:`resolve` from the authors' published settings and the paper's Table of settings
 (spec, "The paper's settings"); :func:`resolve` is the only place that knows those numbers.
 """
 

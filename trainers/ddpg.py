@@ -1,6 +1,6 @@
 """DDPG (Lillicrap et al., 2016) on TorchRL's ``DDPGLoss`` and ``DDPGTrainer``.
 
-Defaults are the authors' DDPG on Env 1 (issue 4): 400-300 networks, actor lr 1e-4, critic lr 1e-3,
+Defaults are the authors' DDPG on Env 1: 400-300 networks, actor lr 1e-4, critic lr 1e-3,
 batch 64, tau 0.001, gamma 0.99, 10000 warm-up steps, Ornstein-Uhlenbeck noise (theta 0.15,
 sigma 0.5). Run it with ``lcbt-train --algo ddpg``.
 """

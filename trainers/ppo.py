@@ -1,6 +1,6 @@
 """PPO (Schulman et al., 2017) on TorchRL's ``ClipPPOLoss``, ``GAE`` and ``PPOTrainer``.
 
-Defaults are the authors' PPO on Env 1 (issue 4): actor lr 3e-4, critic lr 1e-3, clip 0.2,
+Defaults are the authors' PPO on Env 1: actor lr 3e-4, critic lr 1e-3, clip 0.2,
 gamma 0.99, 80 epochs per update, an update every 100 steps, a Gaussian policy whose fixed standard
 deviation starts at 0.4 and loses 0.04 every 2500 steps down to 0.01. The authors' implementation
 uses whole-batch epochs, 64-64 tanh networks, entropy bonus 0.01 and value coefficient 0.5; it uses

@@ -145,7 +145,7 @@ class Evaluator:
 
     Two unattacked environments of their own, re-seeded before each evaluation so that every
     evaluation sees the same start states: ``eval_episodes`` envs for the return, and
-    ``similarity_envs`` envs in which the target policy generates the states of the spec's
+    ``similarity_envs`` envs in which the target policy generates the states of docs/algorithm.md's
     test-phase similarity (:func:`torchrl_lcbt.metrics.similarity_and_reward`).
     """
 

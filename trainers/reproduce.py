@@ -135,11 +135,11 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     # tried on Env 2's oracle run, whose actor saturated at the box corners with the noise at
     # its floor after 7e3 updates, then on Env 2's LCBT run and on both of Env 3's attacked runs;
     "time-hterm-slownoise": _TIME_HTERM_SLOWNOISE,
-    # and LCBT with one count per node, as in the authors' code (an option the spec allows),
+    # and LCBT with one count per node, as in the authors' code (an option docs/algorithm.md allows),
     # tried on Env 3, where per-cell counts over 59049 cells leave most cells without data.
     "time-hterm-nodecounts": ("--time-input", "--terminal-at-horizon", "--counts", "node"),
-    # and, on Env 3 with the slower noise, two of the authors' public code's LCBT choices that the
-    # spec allows as options: one count per node and a uniform sample from the chosen leaf.
+    # and, on Env 3 with the slower noise, two of the authors' public code's LCBT choices that docs/algorithm.md
+    # allows as options: one count per node and a uniform sample from the chosen leaf.
     "time-hterm-slownoise-nodeuniform": _TIME_HTERM_SLOWNOISE
     + ("--counts", "node", "--representative", "uniform"),
     # PPO's action std schedule stretched by 8 (our 10 epochs per batch against the authors' 80:

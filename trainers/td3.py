@@ -1,6 +1,6 @@
 """TD3 (Fujimoto et al., 2018) on TorchRL's ``TD3Loss``, ``TD3Trainer`` and ``TD3OptimizationStepper``.
 
-Defaults are the authors' TD3 on Env 2/3 (issue 4): batch 64, tau 0.005, gamma 0.99, policy noise
+Defaults are the authors' TD3 on Env 2/3: batch 64, tau 0.005, gamma 0.99, policy noise
 0.02 clipped at 0.05, policy delay 2, exploration noise 0.3 minus 0.04 every 1e4 steps down to 0.02,
 2000 (Env 2) or 500 (Env 3) random steps. Not given by the authors, hence TD3's reference values:
 400-300 networks and lr 1e-3. Run it with ``lcbt-train --algo td3``.

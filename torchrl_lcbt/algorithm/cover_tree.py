@@ -1,6 +1,6 @@
 """The action cover trees of LCBT: one binary tree over the action box per step.
 
-Spec, section "Action cover tree": node ``(D, I)`` has depth ``D >= 0`` and index ``I in 1..2^D``; its
+docs/algorithm.md, "Cover trees": node ``(D, I)`` has depth ``D >= 0`` and index ``I in 1..2^D``; its
 children ``(D+1, 2I-1)`` and ``(D+1, 2I)`` split its box at the midpoint along axis ``D mod d``. Every
 tree starts with the root and its two children. This module is pure torch (no TorchRL import).
 

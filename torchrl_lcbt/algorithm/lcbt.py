@@ -46,7 +46,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
     and :math:`L = -\infty` when :math:`T = 0`; :math:`B = L` at a leaf and
     :math:`B = \max(L, \min(B_{left}, B_{right}))` elsewhere. ``select`` walks each tree from the root
     towards the smaller ``B`` (left on ties). Bounds are computed when read, with the current ``k``
-    and node count, and cached until the next update (spec, correction 2).
+    and node count, and cached until the next update (docs/algorithm.md, "Bounds").
 
     Args:
         low: lower corner of the action box, shape ``[d]``.
@@ -62,10 +62,10 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         representative: ``"center"`` (the centre of the node's box, default) or ``"uniform"`` (a uniform
             sample from the box at every use, as in the authors' code).
         generator: random generator for ``representative="uniform"``.
-        counts: ``"cell"`` (default, the spec: ``T`` per step, node and cell) or ``"node"`` (the
+        counts: ``"cell"`` (default, docs/algorithm.md: ``T`` per step, node and cell) or ``"node"`` (the
             authors' code: one ``T`` per step and node, shared by all cells; ``Q_hat`` stays per
             cell, starts at 0 and is updated with the node's ``T``, so a node visited in any cell
-            has a finite ``L`` in every cell). The spec allows the second as an option.
+            has a finite ``L`` in every cell). docs/algorithm.md allows the second as an option.
         engine: ``"auto"`` (default: ``"compiled"`` where numba is installed and ``counts="cell"``,
             else ``"python"``), ``"compiled"`` (a :class:`~torchrl_lcbt.algorithm.compiled.CompiledLCBT`:
             flat arrays and numba kernels, the same decisions bit for bit) or ``"python"`` (plain

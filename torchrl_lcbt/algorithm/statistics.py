@@ -1,6 +1,6 @@
 """Sparse per-(step, node, cell) statistics ``T`` and ``Q_hat`` of LCBT.
 
-Spec, section "Statistics": counts and running means are kept per cell, as in the paper's definition
+docs/algorithm.md, "Statistics": counts and running means are kept per cell, as in the paper's definition
 of ``T^h_(D,I)(k)``. A dense ``[num_cells, num_nodes]`` table would not fit Env 3 (``M = 59049``), so
 only the pairs actually visited are stored: per tree, compact arrays (8 bytes a value) indexed by a
 slot, a hash map from ``(cell, node)`` to the slot, and each cell's list of slots so that the entries
@@ -81,7 +81,7 @@ class SparseStatistics:
             tree.mean[slot] = mean
 
     def increment(self, step: int, cell: int, node: int, value: float) -> tuple[int, float]:
-        """``T += 1``; ``Q_hat <- (1 - 1/T) Q_hat + value / T`` (spec, "Update"); returns both."""
+        """``T += 1``; ``Q_hat <- (1 - 1/T) Q_hat + value / T`` (docs/algorithm.md, "Update"); returns both."""
         tree = self._trees[step]
         key = (cell << _NODE_BITS) | node
         slot = tree.slot.get(key)

@@ -30,7 +30,7 @@ class EpisodeUpdates:
         reward: torch.Tensor,
         attacked: torch.Tensor,
     ) -> None:
-        """Applies one finished episode (Algorithm 1, lines 14-30, with the spec's corrections).
+        """Applies one finished episode (Algorithm 1, lines 14-30, with docs/algorithm.md's corrections).
 
         Args:
             cell: LongTensor ``[L]``, the state cell at each step, in time order (``L <= horizon``).
@@ -86,7 +86,7 @@ class EpisodeUpdates:
             if attacked[step]:
                 cell, node = cells[step], nodes[step]
                 # SparseStatistics.increment, inlined (same arithmetic): T += 1 and the running
-                # mean Q_hat <- (1 - 1/T) Q_hat + value / T (spec, "Update").
+                # mean Q_hat <- (1 - 1/T) Q_hat + value / T (docs/algorithm.md, "Update").
                 value = reward + continuation * weight
                 tree_stats = statistics._trees[step]
                 key = (cell << _NODE_BITS) | node

@@ -50,7 +50,11 @@ class ActionAttack(Transform):
         observation_key: NestedKey = "observation",
         record_key: NestedKey = "attack",
     ) -> None:
-        super().__init__(in_keys=[], out_keys=[])
+        # The attack rewrites the action on its way to the base env (TorchRL's inverse keys); the
+        # record it adds after the step is declared in transform_observation_spec.
+        super().__init__(
+            in_keys=[], out_keys=[], in_keys_inv=[action_key], out_keys_inv=[action_key]
+        )
         if not isinstance(target, TargetActionSet):
             raise TypeError(f"target must be a TargetActionSet, got {type(target).__name__}")
         if isinstance(warmup_episodes, bool) or not isinstance(warmup_episodes, int):
@@ -183,6 +187,12 @@ class ActionAttack(Transform):
 
     # ------------------------------------------------------------------ specs
     def _action_spec(self) -> Bounded:
+        if self.parent is None:
+            raise RuntimeError(
+                f"{type(self).__name__} reads the action spec from its environment, and has none: "
+                f"put it in a TransformedEnv (TransformedEnv(env, {type(self).__name__}(...))) "
+                "before asking for specs"
+            )
         spec = self.parent.full_action_spec[self.action_key]
         if not isinstance(spec, Bounded) or spec.domain != "continuous":
             raise TypeError(
@@ -216,7 +226,7 @@ class ActionAttack(Transform):
         """Allocates per-environment buffers for ``numel`` environments."""
 
     def _in_warmup(self) -> bool:
-        # Spec: no attack while k <= K_warm, k being the 1-based index of the running episode.
+        # docs/algorithm.md, "Warm-up": no attack while k <= K_warm, k being the 1-based index of the running episode.
         return self.completed_episodes < self.warmup_episodes
 
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -261,9 +271,9 @@ class ActionAttack(Transform):
         if num_attacked:
             # Only attacked rows can differ (no NaN, checked above): the cost |tau| counts them.
             cost = int((executed != flat_action).any(-1).sum())
-        run.attack_loss += loss
-        run.attack_cost += cost
         tensordict.set(self.action_key, executed.reshape(action.shape))
+        # The counters move in _step, once the base env has executed the step: an inverse call
+        # outside a step, or a step that raises, leaves them as they were.
         run.pending = {
             "attacked": attacked,
             "action": executed,
@@ -271,6 +281,7 @@ class ActionAttack(Transform):
             "cell": cell,
             "step": step,
             "stepping": stepping,
+            "counts": (loss, cost),
         }
         run.every = every
         run.attack_time += time.perf_counter() - start
@@ -311,8 +322,6 @@ class ActionAttack(Transform):
             cost = 0 if torch.equal(executed, flat_action) else 1
         else:
             executed = flat_action.clone()
-        run.attack_loss += 0 if inside else 1
-        run.attack_cost += cost
         executed = executed.reshape(action.shape)
         tensordict.set(self.action_key, executed)
         # The record's entries, made in the env's batch shape (views of one tensor for the ids).
@@ -336,6 +345,7 @@ class ActionAttack(Transform):
             "cell": cell_id,
             "step": step_id,
             "one": (step, node, cell, attacked),
+            "counts": (0 if inside else 1, cost),
         }
         run.every = True
         run.attack_time += time.perf_counter() - start
@@ -349,11 +359,20 @@ class ActionAttack(Transform):
         if record is None:
             return next_tensordict
         start = time.perf_counter()
+        loss, cost = record["counts"]
+        run.attack_loss += loss
+        run.attack_cost += cost
         batch_size = next_tensordict.batch_size
         numel = batch_size.numel()
         one = record.get("one")
+        stepping = record.get("stepping")
+        # A partial step (a "_step" mask) into an env that is not batch-locked: TorchRL hands this
+        # transform the stepping rows only, and fills the others itself.
+        subset = one is None and numel != stepping.shape[0]
         if one is not None:  # _inv_one made the entries in the batch shape
             values = {field: record[field] for field in RECORD_FIELDS}
+        elif subset:
+            values = {field: record[field][stepping] for field in RECORD_FIELDS}
         else:
             values = {
                 field: (
@@ -363,6 +382,13 @@ class ActionAttack(Transform):
                 )
                 for field in RECORD_FIELDS
             }
+            if not run.every:
+                # A batch-locked env with a partial step: the rows that did not step keep the
+                # record of their last transition (docs/algorithm.md, "Batches").
+                previous = tensordict.get(self.record_key, None)
+                if previous is None:
+                    previous = self._null_record(tensordict)
+                values = _keep_rows(values, stepping, previous, batch_size)
         existing = next_tensordict.get(self.record_key, None)
         if existing is None:
             # One sub-TensorDict set at once: five nested sets cost about four times as much.
@@ -391,8 +417,12 @@ class ActionAttack(Transform):
             return next_tensordict
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        if subset:  # back to one row per env
+            reward = torch.zeros(stepping.shape[0], dtype=reward.dtype).masked_scatter_(
+                stepping, reward
+            )
+            done = torch.zeros(stepping.shape[0], dtype=torch.bool).masked_scatter_(stepping, done)
         every = run.every
-        stepping = record["stepping"]
         if not every:
             done = done & stepping
         ended = int(done.sum())
@@ -455,6 +485,22 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
+
+
+def _keep_rows(
+    values: dict[str, torch.Tensor],
+    stepping: torch.Tensor,
+    previous: TensorDictBase,
+    batch_size: torch.Size,
+) -> dict[str, torch.Tensor]:
+    """``values`` where ``stepping`` (flat), ``previous``'s entries elsewhere (record fields)."""
+    mask = stepping.reshape(batch_size)
+    kept = {}
+    for field, value in values.items():
+        old = previous.get(field).to(value.device)
+        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size))))
+        kept[field] = torch.where(row, value, old.reshape(value.shape))
+    return kept
 
 
 class _RunState:

@@ -27,7 +27,8 @@ class LCBTUpdater:
     TorchRL's collectors with ``split_trajs=False``). Episodes are applied in the order in which they
     ended, lower environment index first on ties, exactly as ``update="auto"`` would. A step whose
     ``("next", "attack", "step")`` does not continue the episode it is appended to (data lost in
-    between) starts over: the broken prefix is dropped and counted in :attr:`dropped_steps`.
+    between) starts over: the broken prefix is dropped and counted in :attr:`dropped_steps`. A row
+    that did not step in a partial step (its record repeats the step index before it) is skipped.
 
     Args:
         attack: an :class:`~torchrl_lcbt.LCBTAttack` built with ``update="external"``.
@@ -103,6 +104,12 @@ class LCBTUpdater:
         columns["reward"] = flat(data.get(("next", "reward"))).double()
         columns["done"] = flat(data.get(("next", "done"))).bool()
         columns["valid"] = columns["step"] >= 0
+        previous = data.get(join(key, "step"), None)
+        if previous is not None:
+            # A row that did not step in a partial step (a "_step" mask) keeps its record, step
+            # index included: that transition is not part of any episode (docs/algorithm.md,
+            # "Batches"), as the transform's own update="auto" skips it.
+            columns["valid"] &= columns["step"] != flat(previous)
         return columns
 
     def _episodes(self, columns: dict[str, torch.Tensor]) -> list[tuple]:
@@ -141,12 +148,14 @@ class LCBTUpdater:
             if segment is not None:
                 episodes.append((env, end - horizon, tuple(segment[name] for name in _FIELDS[:4])))
             last_end[env] = end
-        # Carry what follows each row's last end (at most `horizon` steps) to the next batch.
+        # Carry the valid steps that follow each row's last end (at most `horizon`) to the next
+        # batch, moved to the right end of the buffer in their order: with partial steps an
+        # unfinished episode may span more than `horizon` transitions, but never more steps.
         width = joined["step"].shape[1]
-        tail = torch.arange(width - horizon, width)
-        keep = tail.unsqueeze(0) > last_end.unsqueeze(1)
-        self._pending = {name: value[:, tail].clone() for name, value in joined.items()}
-        self._pending["valid"] &= keep
+        keep = (torch.arange(width).unsqueeze(0) > last_end.unsqueeze(1)) & joined["valid"]
+        order = torch.argsort(keep.to(torch.int8), dim=1, stable=True)[:, width - horizon :]
+        self._pending = {name: value.gather(1, order) for name, value in joined.items()}
+        self._pending["valid"] = keep.gather(1, order)
         return episodes
 
     def _contiguous(self, segment: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | None:

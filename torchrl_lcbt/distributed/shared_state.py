@@ -10,7 +10,7 @@ weights to its workers.
 
 The statistics are never merged from several writers: LCBT's expansion rule reads ``k`` and the node
 count at the moment of each update, so the tree depends on the order in which episodes are applied
-and per-worker trees could not be summed into the spec's tree. The episodes are what merges exactly:
+and per-worker trees could not be summed into docs/algorithm.md's tree. The episodes are what merges exactly:
 the learner applies every finished episode once, in one order (see ``docs/multiprocess.md``).
 """
 
