@@ -194,7 +194,7 @@ def test_compiled_lcbt_state_moves_between_engines_and_survives_pickling():
             lcbt.update_episode(cells, node, rewards, attacked)
     for other in (compiled, back, *copies):
         assert_same_state(python, other)
-    with pytest.raises(ValueError, match="state_dict is for"):
+    with pytest.raises(ValueError, match="the state is for"):
         LCBT([-1.0], [1.0], horizon=4, num_cells=7, engine="compiled").load_state_dict(
             python.state_dict()
         )

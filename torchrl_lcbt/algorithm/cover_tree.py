@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from torchrl_lcbt.algorithm.state_checks import check_trees
+
 __all__ = ["CoverTrees"]
 
 
@@ -220,11 +222,16 @@ class CoverTrees:
         }
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Replaces the trees by ``state``'s, once it is checked to be ``horizon`` cover trees.
+
+        A refused state (``ValueError`` naming the entry, see
+        :func:`~torchrl_lcbt.algorithm.state_checks.check_trees`) changes nothing.
+        """
+        self._install(check_trees(state, self.horizon, self.low, self.high))
+
+    def _install(self, state: dict[str, torch.Tensor]) -> None:
+        """Replaces the trees by those of a checked state (``check_trees``)."""
         sizes = state["tree_sizes"].tolist()
-        if len(sizes) != self.horizon:
-            raise ValueError(
-                f"state_dict holds {len(sizes)} trees, expected horizon={self.horizon} trees"
-            )
         trees = []
         start = 0
         for size in sizes:

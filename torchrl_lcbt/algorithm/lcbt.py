@@ -24,6 +24,7 @@ from torchrl_lcbt._checks import (
 from torchrl_lcbt.algorithm.cover_tree import CoverTrees
 from torchrl_lcbt.algorithm.engine import ENGINES, engine_class, resolve_engine
 from torchrl_lcbt.algorithm.selection import WorstNodeSelection
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.algorithm.statistics import SparseStatistics
 from torchrl_lcbt.algorithm.updates import EpisodeUpdates
 
@@ -322,39 +323,35 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        self._check_state(state)
-        self.trees.load_state_dict(state)
-        self.statistics.load_state_dict(state)
+        """Replaces the whole state by ``state`` (a :meth:`state_dict` of either engine).
+
+        The state is checked in full before anything is installed
+        (:func:`~torchrl_lcbt.algorithm.state_checks.check_lcbt_state`: keys, dtypes, shapes, the
+        action box, that each tree is a cover tree, the statistics' nodes, cells and counts): a
+        refused state raises ``ValueError`` naming the entry and leaves this LCBT as it was.
+        """
+        self._install_state(check_lcbt_state(self, state))
+
+    def _install_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Installs a state checked by ``check_lcbt_state`` (nothing here raises on its values)."""
+        trees = CoverTrees(self.low.double(), self.high.double(), self.horizon)
+        trees._install(state)
+        statistics = SparseStatistics(self.horizon)
+        statistics._install(state)
+        node_counts = None
         if self._node_counts is not None:
             flat = state["node_counts"].tolist()
-            sizes = self.trees.sizes
-            if len(flat) != sum(sizes):
-                raise ValueError(
-                    f"state_dict holds {len(flat)} node counts for trees of {sum(sizes)} nodes"
-                )
-            starts = np.cumsum([0, *sizes]).tolist()
-            self._node_counts = [flat[a:b] for a, b in zip(starts[:-1], starts[1:])]
-        self._episodes = int(state["episodes"])
+            starts = np.cumsum([0, *trees.sizes]).tolist()
+            node_counts = [flat[a:b] for a, b in zip(starts[:-1], starts[1:])]
         if self.generator is not None and "generator_state" in state:
             self.generator.set_state(state["generator_state"])
+        self.trees, self.statistics = trees, statistics
+        self._node_counts = node_counts
+        self._episodes = int(state["episodes"])
         self._invalidate()
         self._chosen = [{} for _ in range(self.horizon)]
         self._hot = [{} for _ in range(self.horizon)]
         self._root_key = (-1, -1)
-
-    def _check_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Raises if ``state`` is not for this LCBT's shape and ``counts``."""
-        expected = [self.horizon, self.num_cells, self.dim]
-        if state["shape"].tolist() != expected:
-            raise ValueError(
-                f"state_dict is for (horizon, num_cells, action dim) = {state['shape'].tolist()}, "
-                f"this LCBT has {expected}"
-            )
-        if ("node_counts" in state) != (self._node_counts is not None):
-            raise ValueError(
-                f"state_dict is from an LCBT with counts="
-                f"{'node' if 'node_counts' in state else 'cell'}, this one has counts={self.counts!r}"
-            )
 
 
 # Representative actions of these dtypes are built in numpy (others go through torch).

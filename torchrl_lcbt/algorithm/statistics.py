@@ -14,6 +14,8 @@ from array import array
 import numpy as np
 import torch
 
+from torchrl_lcbt.algorithm.state_checks import check_statistics
+
 __all__ = ["SparseStatistics"]
 
 _NODE_BITS = 32
@@ -164,11 +166,17 @@ class SparseStatistics:
         }
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Replaces the statistics by ``state``'s, once checked (``check_statistics``).
+
+        Alone, the statistics know neither the trees nor ``k``: nodes are checked to be ids (``>= 0``)
+        and counts to be ``>= 1``; :meth:`LCBT.load_state_dict` checks them against its trees and
+        ``k``. A refused state (``ValueError`` naming the entry) changes nothing.
+        """
+        self._install(check_statistics(state, self.horizon))
+
+    def _install(self, state: dict[str, torch.Tensor]) -> None:
+        """Replaces the statistics by those of a checked state (``check_statistics``)."""
         sizes = state["stats_sizes"].tolist()
-        if len(sizes) != self.horizon:
-            raise ValueError(
-                f"state_dict holds statistics for {len(sizes)} steps, expected horizon={self.horizon}"
-            )
         columns = [state[f"stats_{name}"].tolist() for name in ("cell", "node", "count", "mean")]
         trees = []
         start = 0

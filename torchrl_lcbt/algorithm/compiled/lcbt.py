@@ -415,10 +415,21 @@ class CompiledLCBT(LCBT):
             state["generator_state"] = self.generator.get_state()
         return state
 
-    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        self._check_state(state)
-        compiled_state.load_arrays(self, state)
-        if self.generator is not None and "generator_state" in state:
-            self.generator.set_state(state["generator_state"])
+    def _install_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Installs a state checked by ``check_lcbt_state`` into fresh arrays.
+
+        The arrays are replaced, not written in place (``load_arrays`` allocates new ones), so an
+        error here (out of memory) puts the previous arrays back: the state is never half loaded.
+        """
+        saved, counters = dict(self.__dict__), self._counters.copy()
+        try:
+            compiled_state.load_arrays(self, state)
+            if self.generator is not None and "generator_state" in state:
+                self.generator.set_state(state["generator_state"])
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(saved)
+            self._counters[:] = counters
+            raise
         self._invalidate()
         self._root_key = (-1, -1)

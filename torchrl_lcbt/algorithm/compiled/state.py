@@ -56,17 +56,13 @@ def statistics_state(lcbt: CompiledLCBT) -> dict[str, torch.Tensor]:
 
 
 def load_arrays(lcbt: CompiledLCBT, state: dict[str, torch.Tensor]) -> None:
-    """Fills ``lcbt``'s arrays from a (checked) :meth:`LCBT.state_dict` of either engine."""
+    """Fills fresh arrays of ``lcbt`` from a :meth:`LCBT.state_dict` of either engine.
+
+    ``state`` must have passed :func:`~torchrl_lcbt.algorithm.state_checks.check_lcbt_state`: the
+    kernels index the arrays with its values unchecked.
+    """
     sizes = state["tree_sizes"].tolist()
-    if len(sizes) != lcbt.horizon:
-        raise ValueError(
-            f"state_dict holds {len(sizes)} trees, expected horizon={lcbt.horizon} trees"
-        )
     counts = state["stats_sizes"].tolist()
-    if len(counts) != lcbt.horizon:
-        raise ValueError(
-            f"state_dict holds statistics for {len(counts)} steps, expected horizon={lcbt.horizon}"
-        )
     used = sum(counts)
     lcbt._allocate(nodes=max(64, max(sizes)), slots=max(1024, used))
     tree, boxes, meta = lcbt._tree, lcbt._boxes, lcbt._meta
