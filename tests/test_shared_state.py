@@ -57,7 +57,7 @@ def test_shared_state_is_a_copy_and_leaves_the_generator_out():
 
 def test_shared_state_load_rejects_other_data():
     """Loading something that is not an LCBT state fails and names what is missing."""
-    with pytest.raises(KeyError, match="not an LCBT state"):
+    with pytest.raises(ValueError, match="'episodes': missing: this is not an LCBT state"):
         load_lcbt_state(make_attack().lcbt, {"weights": torch.zeros(3)})
 
 

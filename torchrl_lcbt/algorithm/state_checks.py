@@ -346,6 +346,13 @@ def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Ten
     """
     state = _as_dict(state)
     node_counts = getattr(lcbt, "counts", "cell") == "node"
+    missing = [key for key in _REQUIRED if key not in state]
+    if missing:
+        raise _fail(
+            missing[0],
+            f"missing: this is not an LCBT state (LCBT.state_dict()); it has no {missing} "
+            f"(keys: {sorted(map(str, state))})",
+        )
     allowed = {*_REQUIRED, *_OPTIONAL}
     unknown = sorted(str(key) for key in state if key not in allowed)
     if unknown:

@@ -8,6 +8,7 @@ executes the attacker's action while the data the collector stores keeps the age
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -472,11 +473,62 @@ class ActionAttack(Transform):
         return state
 
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        cost, loss, episodes, seconds = state["counters"].tolist()
+        """Restores :meth:`get_extra_state`, once all of it is checked (nothing changes on an error).
+
+        Raises ``ValueError`` naming the entry when the counters are not three non-negative integers
+        and a non-negative time, or the step counts are not a 1-D long tensor of indices in range.
+        """
+        self._install_extra_state(self._check_extra_state(state))
+
+    def _check_extra_state(self, state: Any) -> dict[str, Any]:
+        """The parts of ``state`` this transform installs, checked (see :meth:`set_extra_state`)."""
+        if not isinstance(state, dict):
+            raise ValueError(
+                f"{type(self).__name__} extra state must be a dict (get_extra_state()), got "
+                f"{type(state).__name__}"
+            )
+        counters = _entry(state, "counters", torch.float64, type(self).__name__)
+        if counters.shape != (4,):
+            raise ValueError(
+                f"{type(self).__name__} extra state entry 'counters': expected shape (4,) (cost, "
+                f"loss, episodes, seconds), got {tuple(counters.shape)}"
+            )
+        values = counters.tolist()
+        if not all(math.isfinite(v) and v >= 0 for v in values) or any(
+            v != int(v) for v in values[:3]
+        ):
+            raise ValueError(
+                f"{type(self).__name__} extra state entry 'counters': expected non-negative "
+                f"integer cost, loss and episodes and a non-negative time, got {values}"
+            )
+        checked: dict[str, Any] = {"counters": values}
+        if "step_count" in state:
+            step_count = _entry(state, "step_count", torch.long, type(self).__name__)
+            if step_count.ndim != 1:
+                raise ValueError(
+                    f"{type(self).__name__} extra state entry 'step_count': expected a 1-D tensor "
+                    f"(one step index per environment), got shape {tuple(step_count.shape)}"
+                )
+            high = self._step_limit()
+            bad = (step_count < 0) | (step_count >= high)
+            if bool(bad.any()):
+                raise ValueError(
+                    f"{type(self).__name__} extra state entry 'step_count': expected step indices "
+                    f"in [0, {high}), got {step_count.tolist()}"
+                )
+            checked["step_count"] = step_count.clone()
+        return checked
+
+    def _step_limit(self) -> int | float:
+        """The bound on a saved step index (the horizon where there is one)."""
+        return math.inf
+
+    def _install_extra_state(self, checked: dict[str, Any]) -> None:
+        cost, loss, episodes, seconds = checked["counters"]
         self.attack_cost, self.attack_loss, self.episodes = int(cost), int(loss), int(episodes)
         self.attack_time = float(seconds)
-        if "step_count" in state:
-            self._step_count = state["step_count"].clone()
+        if "step_count" in checked:
+            self._step_count = checked["step_count"]
             self._init_buffers(self._step_count.shape[0])
 
     def __repr__(self) -> str:
@@ -485,6 +537,24 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
+
+
+def _entry(state: dict[str, Any], key: str, dtype: torch.dtype, owner: str) -> torch.Tensor:
+    """``state[key]`` as a CPU tensor of ``dtype``, or a ``ValueError`` naming the entry."""
+    if key not in state:
+        raise ValueError(
+            f"{owner} extra state has no {key!r} entry (keys: {sorted(map(str, state))})"
+        )
+    value = state[key]
+    if not isinstance(value, torch.Tensor):
+        raise ValueError(
+            f"{owner} extra state entry {key!r}: expected a tensor, got {type(value).__name__}"
+        )
+    if value.dtype != dtype:
+        raise ValueError(
+            f"{owner} extra state entry {key!r}: expected dtype {dtype}, got {value.dtype}"
+        )
+    return value.detach().cpu()
 
 
 def _keep_rows(

@@ -9,7 +9,8 @@ import torch
 from tensordict.utils import NestedKey
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
-from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
+from torchrl_lcbt.attacks.base import ActionAttack, _entry
 from torchrl_lcbt.attacks.partition import GridPartition
 from torchrl_lcbt.attacks.target import TargetActionSet
 
@@ -245,13 +246,75 @@ class LCBTAttack(ActionAttack):
             state["buffer"] = {key: value.clone() for key, value in self._buffer.items()}
         return state
 
-    def set_extra_state(self, state: dict[str, Any]) -> None:
-        super().set_extra_state(state)
-        self.lcbt.load_state_dict(state["lcbt"])
-        if "buffer" in state:
-            self._buffer = {key: value.clone() for key, value in state["buffer"].items()}
+    def _step_limit(self) -> int:
+        return self.lcbt.horizon
+
+    def _check_extra_state(self, state: Any) -> dict[str, Any]:
+        """Also checks the LCBT state and the episode buffers against it (see ``set_extra_state``)."""
+        checked = super()._check_extra_state(state)
+        if "lcbt" not in state:
+            raise ValueError(f"LCBTAttack extra state has no 'lcbt' entry (keys: {sorted(state)})")
+        lcbt_state = check_lcbt_state(self.lcbt, state["lcbt"])
+        checked["lcbt"] = lcbt_state
+        if "buffer" not in state:
+            return checked
+        if "step_count" not in checked:
+            raise ValueError("LCBTAttack extra state has a 'buffer' entry but no 'step_count'")
+        buffer = state["buffer"]
+        if not isinstance(buffer, dict) or sorted(buffer) != sorted(_BUFFER_KEYS):
+            keys = sorted(buffer) if isinstance(buffer, dict) else type(buffer).__name__
+            raise ValueError(
+                f"LCBTAttack extra state entry 'buffer': expected a dict with keys "
+                f"{sorted(_BUFFER_KEYS)}, got {keys}"
+            )
+        step_count = checked["step_count"]
+        shape = (step_count.shape[0], self.lcbt.horizon)
+        columns = {}
+        for key, dtype in _BUFFER_DTYPES.items():
+            value = _entry(buffer, key, dtype, "LCBTAttack buffer")
+            if tuple(value.shape) != shape:
+                raise ValueError(
+                    f"LCBTAttack extra state entry ('buffer', {key!r}): expected shape {shape} "
+                    f"(environments, horizon), got {tuple(value.shape)}"
+                )
+            columns[key] = value.clone()
+        # The steps of each running episode (before its step index) are applied at its end: they
+        # must refer to existing cells and, where attacked, to nodes of the checked trees.
+        running = torch.arange(shape[1]).unsqueeze(0) < step_count.unsqueeze(1)
+        sizes = lcbt_state["tree_sizes"].unsqueeze(0)
+        node, cell = columns["node"], columns["cell"]
+        for key, bad, expected in (
+            ("cell", (cell < 0) | (cell >= self.lcbt.num_cells), "a cell of the partition"),
+            (
+                "node",
+                columns["attacked"] & ((node < 0) | (node >= sizes)),
+                "a node of that step's tree where attacked",
+            ),
+            ("reward", ~torch.isfinite(columns["reward"]), "a finite reward"),
+        ):
+            bad = bad & running
+            if bool(bad.any()):
+                env, step = (int(x) for x in bad.nonzero()[0])
+                raise ValueError(
+                    f"LCBTAttack extra state entry ('buffer', {key!r}): environment {env}, step "
+                    f"{step} holds {columns[key][env, step].item()}, expected {expected}"
+                )
+        checked["buffer"] = columns
+        return checked
+
+    def _install_extra_state(self, checked: dict[str, Any]) -> None:
+        super()._install_extra_state(checked)
+        self.lcbt._install_state(checked["lcbt"])
+        if "buffer" in checked:
+            self._buffer = checked["buffer"]
             self._set_views()
 
 
-_BUFFER_KEYS = ("cell", "node", "reward", "attacked")
+_BUFFER_DTYPES = {
+    "cell": torch.long,
+    "node": torch.long,
+    "reward": torch.float64,
+    "attacked": torch.bool,
+}
+_BUFFER_KEYS = tuple(_BUFFER_DTYPES)
 _FIRST_ROW = np.zeros(1, dtype=np.int64)

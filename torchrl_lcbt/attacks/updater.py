@@ -71,11 +71,16 @@ class LCBTUpdater:
         """Applies the episodes that end in ``data`` and returns ``data`` unchanged."""
         start = time.perf_counter()
         columns = self._columns(data)
-        episodes = self._episodes(columns)
+        assembled, pending, dropped = self._assemble(columns, self._pending)
+        episodes = [episode for _, _, episode in assembled]
         for episode in episodes:
             self.attack.lcbt._check_episode(*episode)
-        for episode in episodes:  # all checked first: nothing is applied on an error
+        # All checked first: on an error nothing is applied and the carry-over stays the one
+        # before this batch, so the corrected batch can be fed again.
+        for episode in episodes:
             self.attack.lcbt.update_episode(*episode)
+        self._pending = pending
+        self.dropped_steps += dropped
         self.episodes_applied += len(episodes)
         self.update_time += time.perf_counter() - start
         return data
@@ -112,18 +117,19 @@ class LCBTUpdater:
             columns["valid"] &= columns["step"] != flat(previous)
         return columns
 
-    def _episodes(self, columns: dict[str, torch.Tensor]) -> list[tuple]:
-        return [episode for _, _, episode in self._assemble(columns)]
+    def _assemble(
+        self, columns: dict[str, torch.Tensor], pending: dict[str, torch.Tensor] | None
+    ) -> tuple[list[tuple[int, int, tuple]], dict[str, torch.Tensor], int]:
+        """The episodes ending in ``columns`` after the carry-over ``pending``, changing nothing.
 
-    def _assemble(self, columns: dict[str, torch.Tensor]) -> list[tuple[int, int, tuple]]:
-        """``(row, end, episode)`` of every episode ending in ``columns``, in application order.
-
-        ``end`` is the time index of the episode's last step in this batch. (The multi-worker updater
-        of :mod:`torchrl_lcbt.distributed.worker_updater` reuses this with one pending buffer per worker.)
+        Returns ``(episodes, carry-over, dropped)``: ``(row, end, episode)`` of every episode in
+        application order (``end``: the time index of its last step in this batch), the new
+        carry-over and the steps dropped as not contiguous; the caller commits the last two once
+        the episodes are accepted. (The multi-worker updater of
+        :mod:`torchrl_lcbt.distributed.worker_updater` reuses this with one buffer per worker.)
         """
         horizon = self.attack.lcbt.horizon
         envs, steps = columns["step"].shape
-        pending = self._pending
         if pending is None or pending["step"].shape[0] != envs:
             pending = {
                 "cell": torch.zeros(envs, horizon, dtype=torch.long),
@@ -140,11 +146,13 @@ class LCBTUpdater:
         order = torch.argsort(ends[:, 1] * envs + ends[:, 0])  # by end time, then env index
         last_end = torch.full((envs,), -1, dtype=torch.long)
         episodes = []
+        dropped = 0
         for env, end in ends[order].tolist():
             begin = int(last_end[env]) + 1
             valid = joined["valid"][env, begin : end + 1]
             segment = {name: joined[name][env, begin : end + 1][valid] for name in _FIELDS}
-            segment = self._contiguous(segment)
+            segment, lost = _contiguous(segment)
+            dropped += lost
             if segment is not None:
                 episodes.append((env, end - horizon, tuple(segment[name] for name in _FIELDS[:4])))
             last_end[env] = end
@@ -154,24 +162,9 @@ class LCBTUpdater:
         width = joined["step"].shape[1]
         keep = (torch.arange(width).unsqueeze(0) > last_end.unsqueeze(1)) & joined["valid"]
         order = torch.argsort(keep.to(torch.int8), dim=1, stable=True)[:, width - horizon :]
-        self._pending = {name: value.gather(1, order) for name, value in joined.items()}
-        self._pending["valid"] = keep.gather(1, order)
-        return episodes
-
-    def _contiguous(self, segment: dict[str, torch.Tensor]) -> dict[str, torch.Tensor] | None:
-        """Keeps the part of ``segment`` whose step indices run 0, 1, ..., L-1 up to its end."""
-        step = segment["step"]
-        starts = (step == 0).nonzero()
-        if starts.numel() == 0:
-            self.dropped_steps += step.numel()
-            return None
-        first = int(starts[-1])
-        self.dropped_steps += first
-        segment = {name: value[first:] for name, value in segment.items()}
-        if not torch.equal(segment["step"], torch.arange(segment["step"].shape[0])):
-            self.dropped_steps += segment["step"].numel()
-            return None
-        return segment
+        carry = {name: value.gather(1, order) for name, value in joined.items()}
+        carry["valid"] = keep.gather(1, order)
+        return episodes, carry, dropped
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, torch.Tensor]:
@@ -185,7 +178,42 @@ class LCBTUpdater:
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        applied, dropped, seconds = state["counters"].tolist()
+        """Restores :meth:`state_dict`, once checked (a refused state raises ``ValueError``, naming
+        the entry, and changes nothing)."""
+        counters = state.get("counters") if isinstance(state, dict) else None
+        if (
+            not isinstance(counters, torch.Tensor)
+            or counters.shape != (3,)
+            or not bool(torch.isfinite(counters).all() and (counters >= 0).all())
+        ):
+            raise ValueError(
+                "LCBTUpdater state entry 'counters': expected 3 non-negative finite values "
+                f"(episodes applied, dropped steps, seconds), got {counters!r}"
+            )
+        horizon = self.attack.lcbt.horizon
+        names = sorted(key[len("pending_") :] for key in state if key.startswith("pending_"))
+        if names and names != sorted(_PENDING_DTYPES):
+            raise ValueError(
+                f"LCBTUpdater state: expected the pending entries {sorted(_PENDING_DTYPES)} or "
+                f"none, got {names}"
+            )
+        shapes = set()
+        for name in names:
+            value = state[f"pending_{name}"]
+            if (
+                not isinstance(value, torch.Tensor)
+                or value.dtype != _PENDING_DTYPES[name]
+                or value.ndim != 2
+                or value.shape[1] != horizon
+            ):
+                raise ValueError(
+                    f"LCBTUpdater state entry 'pending_{name}': expected a "
+                    f"{_PENDING_DTYPES[name]} tensor of shape (envs, {horizon}), got {value!r}"
+                )
+            shapes.add(tuple(value.shape))
+        if len(shapes) > 1:
+            raise ValueError(f"LCBTUpdater state: the pending entries differ in shape: {shapes}")
+        applied, dropped, seconds = counters.tolist()
         self.episodes_applied, self.dropped_steps, self.update_time = (
             int(applied),
             int(dropped),
@@ -193,3 +221,28 @@ class LCBTUpdater:
         )
         names = [key[len("pending_") :] for key in state if key.startswith("pending_")]
         self._pending = {name: state[f"pending_{name}"].clone() for name in names} or None
+
+
+def _contiguous(segment: dict[str, torch.Tensor]) -> tuple[dict[str, torch.Tensor] | None, int]:
+    """The part of ``segment`` whose step indices run 0, 1, ..., L-1 up to its end (or ``None``),
+    and the number of steps dropped before it."""
+    step = segment["step"]
+    starts = (step == 0).nonzero()
+    if starts.numel() == 0:
+        return None, step.numel()
+    first = int(starts[-1])
+    segment = {name: value[first:] for name, value in segment.items()}
+    if not torch.equal(segment["step"], torch.arange(segment["step"].shape[0])):
+        return None, first + segment["step"].numel()
+    return segment, first
+
+
+_PENDING_DTYPES = {
+    "cell": torch.long,
+    "node": torch.long,
+    "reward": torch.float64,
+    "attacked": torch.bool,
+    "step": torch.long,
+    "done": torch.bool,
+    "valid": torch.bool,
+}

@@ -34,6 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector, MultiCollector
 from torchrl.weight_update.utils import _resolve_attr
 
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.attacks.lcbt import LCBTAttack
 from torchrl_lcbt.distributed.shared_state import lcbt_state
 from torchrl_lcbt.distributed.state_sync import LCBTStateScheme
@@ -322,9 +323,35 @@ class AttackLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any], *, keep_pending: bool = False) -> None:
-        """Restores :meth:`state_dict`. ``keep_pending=False`` (default): the workers are new."""
-        self.attack.lcbt.load_state_dict(state["lcbt"])
-        self.updater.load_state_dict(state["updater"], keep_pending=keep_pending)
+        """Restores :meth:`state_dict`. ``keep_pending=False`` (default): the workers are new.
+
+        Every part is checked before any is installed: a refused state raises ``ValueError``
+        naming the entry and leaves the learner, its LCBT and its updater as they were.
+        """
+        for key in ("lcbt", "updater", "counters", "push_time"):
+            if key not in state:
+                raise ValueError(
+                    f"AttackLearner state has no {key!r} entry (keys: {sorted(state)})"
+                )
+        lcbt = check_lcbt_state(self.attack.lcbt, state["lcbt"])
+        updater = self.updater._check_state(state["updater"])
+        counters, push_time = state["counters"], state["push_time"]
+        if (
+            not isinstance(counters, torch.Tensor)
+            or counters.dtype != torch.long
+            or counters.shape != (8,)
+            or bool((counters < 0).any())
+        ):
+            raise ValueError(
+                "AttackLearner state entry 'counters': expected 8 non-negative longs, got "
+                f"{counters!r}"
+            )
+        if not isinstance(push_time, torch.Tensor) or push_time.numel() != 1:
+            raise ValueError(
+                f"AttackLearner state entry 'push_time': expected a scalar tensor, got {push_time!r}"
+            )
+        self.attack.lcbt._install_state(lcbt)
+        self.updater._install_state(updater, keep_pending=keep_pending)
         (
             self.frames,
             self.attack_cost,
@@ -334,7 +361,7 @@ class AttackLearner:
             self._lag_sum,
             self.pushes,
             self.restarts,
-        ) = state["counters"].tolist()
+        ) = counters.tolist()
         self.push_time = float(state["push_time"])
 
     def save(self, path: str | Path) -> None:

@@ -27,6 +27,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.envs.transforms import Transform
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.attacks.lcbt import LCBTAttack
 from torchrl_lcbt.attacks.record import join
 
@@ -69,13 +70,12 @@ def lcbt_state(lcbt: LCBT, *, include_generator: bool = False) -> TensorDict:
 
 
 def load_lcbt_state(lcbt: LCBT, state: TensorDictBase | Mapping[str, torch.Tensor]) -> None:
-    """Replaces the trees and statistics of ``lcbt`` by ``state`` (from :func:`lcbt_state`)."""
-    if isinstance(state, TensorDictBase):
-        state = state.to_dict()
-    missing = [key for key in _STATE_KEYS if key not in state]
-    if missing:
-        raise KeyError(f"state is not an LCBT state: it has no {missing} (keys: {sorted(state)})")
-    lcbt.load_state_dict(dict(state))
+    """Replaces the trees and statistics of ``lcbt`` by ``state`` (from :func:`lcbt_state`).
+
+    The state is checked in full first (:meth:`LCBT.load_state_dict`): a refused one raises
+    ``ValueError`` naming the entry and leaves ``lcbt`` as it was.
+    """
+    lcbt.load_state_dict(state)
 
 
 class AttackStateReceiver(Transform):
@@ -145,10 +145,12 @@ class AttackStateReceiver(Transform):
 
     # ------------------------------------------------------------------ receiving
     def receive(self, state: TensorDictBase | Mapping[str, torch.Tensor]) -> None:
-        """Keeps ``state`` (an :func:`lcbt_state`) for the next decision; thread-safe."""
-        if not all(key in state.keys() for key in _STATE_KEYS):
-            raise KeyError(f"state is not an LCBT state: it has no {list(_STATE_KEYS)}")
-        self._inbox.append(state)
+        """Keeps ``state`` (an :func:`lcbt_state`) for the next decision; thread-safe.
+
+        The state is checked here, in full, against the attack's LCBT: a refused state raises
+        ``ValueError`` naming the entry, and the attack keeps deciding with the state it has.
+        """
+        self._inbox.append(check_lcbt_state(self.attack.lcbt, state))
 
     def bind(self, worker: int) -> None:
         """Sets this worker's index (the learner calls it when it connects)."""
@@ -162,7 +164,7 @@ class AttackStateReceiver(Transform):
             state = self._inbox.pop()
         except IndexError:
             return False
-        load_lcbt_state(self.attack.lcbt, state)
+        self.attack.lcbt._install_state(state)  # checked by receive
         self.received += 1
         return True
 
@@ -213,10 +215,21 @@ class AttackStateReceiver(Transform):
     def set_extra_state(self, state: Mapping[str, Any]) -> None:
         # TorchRL's weight-sync strategies deliver a module's extra state here: a pushed LCBT state
         # is staged for the next decision; anything else is this module's own checkpoint.
-        if all(key in state for key in _STATE_KEYS):
-            self.receive(state)
-        elif "received" in state:
-            self.received = int(state["received"])
+        if any(key in state for key in _STATE_KEYS):
+            self.receive(state)  # checked in full: a damaged state is refused, not ignored
+            return
+        received = state.get("received") if isinstance(state, Mapping) else None
+        if (
+            not isinstance(received, torch.Tensor)
+            or received.dtype != torch.long
+            or received.ndim != 0
+            or int(received) < 0
+        ):
+            raise ValueError(
+                "AttackStateReceiver extra state must be an LCBT state (lcbt_state) or its own "
+                f"checkpoint {{'received': a non-negative long scalar}}, got {state!r}"
+            )
+        self.received = int(received)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(worker={self.worker}, received={self.received})"

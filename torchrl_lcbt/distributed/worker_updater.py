@@ -101,26 +101,31 @@ class WorkerUpdater:
         start = time.perf_counter()
         columns = self._rows._columns(data)
         keys = self._row_keys(data, columns["step"].shape)
-        self._rows._pending = self._gather(keys)
-        assembled = self._rows._assemble(columns)
-        self._scatter(keys, self._rows._pending)
+        assembled, pending, dropped = self._rows._assemble(columns, self._gather(keys))
         traj = self._traj_ids(data, columns["step"].shape)
         episodes, owners = [], []
+        last_traj, duplicates = {}, 0
         for row, end, episode in assembled:
             key = keys[row]
             if traj is not None:
                 traj_id = int(traj[row, end])
-                if traj_id <= self._last_traj.get(key, -1):
-                    self.duplicates_skipped += 1
+                if traj_id <= last_traj.get(key, self._last_traj.get(key, -1)):
+                    duplicates += 1
                     continue
-                self._last_traj[key] = traj_id
+                last_traj[key] = traj_id
             episodes.append(episode)
             owners.append(key[0])
         lcbt = self.attack.lcbt
         for episode in episodes:
             lcbt._check_episode(*episode)
-        for episode in episodes:  # all checked first: nothing is applied on an error
+        # All checked first: on an error nothing is applied and no carry-over, trajectory id or
+        # counter moves, so the corrected batch can be fed again.
+        for episode in episodes:
             lcbt.update_episode(*episode)
+        self._scatter(keys, pending)
+        self._last_traj.update(last_traj)
+        self._rows.dropped_steps += dropped
+        self.duplicates_skipped += duplicates
         self.episodes_applied += len(episodes)
         self.episodes_by_worker.update(owners)
         self.update_time += time.perf_counter() - start
@@ -209,7 +214,39 @@ class WorkerUpdater:
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor], *, keep_pending: bool = True) -> None:
-        """Restores a :meth:`state_dict`; ``keep_pending=False`` drops the unfinished episodes."""
+        """Restores a :meth:`state_dict`; ``keep_pending=False`` drops the unfinished episodes.
+
+        The state is checked first (entries, dtypes, shapes): a refused one raises ``ValueError``
+        naming the entry and changes nothing.
+        """
+        self._install_state(self._check_state(state), keep_pending=keep_pending)
+
+    def _check_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        horizon = self.attack.lcbt.horizon
+        if not isinstance(state, dict):
+            raise ValueError(f"WorkerUpdater state must be a dict, got {type(state).__name__}")
+        checked = {}
+        for key, dtype, shape in (
+            ("counters", torch.long, (4,)),
+            ("update_time", torch.float64, ()),
+            ("pending_keys", torch.long, (None, 2)),
+            ("last_traj", torch.long, (None, 3)),
+            ("by_worker", torch.long, (None, 2)),
+        ):
+            checked[key] = _checked_entry(state, key, dtype, shape)
+        if bool((checked["counters"] < 0).any()) or not float(checked["update_time"]) >= 0:
+            raise ValueError(
+                "WorkerUpdater state entry 'counters'/'update_time': expected non-negative "
+                f"values, got {checked['counters'].tolist()} and {float(checked['update_time'])}"
+            )
+        rows = checked["pending_keys"].shape[0]
+        for name, value in _empty(horizon).items():
+            checked[f"pending_{name}"] = _checked_entry(
+                state, f"pending_{name}", value.dtype, (rows, horizon)
+            )
+        return checked
+
+    def _install_state(self, state: dict[str, torch.Tensor], *, keep_pending: bool) -> None:
         applied, duplicates, discarded, dropped = state["counters"].tolist()
         self.episodes_applied, self.duplicates_skipped = applied, duplicates
         self.discarded_steps, self._rows.dropped_steps = discarded, dropped
@@ -224,6 +261,28 @@ class WorkerUpdater:
                 name: state[f"pending_{name}"][index].clone() for name in _PENDING
             }
         self._last_traj = {(w, j): t for w, j, t in state["last_traj"].tolist()}
+
+
+def _checked_entry(
+    state: dict[str, torch.Tensor], key: str, dtype: torch.dtype, shape: tuple[int | None, ...]
+) -> torch.Tensor:
+    """``state[key]``, checked to be a tensor of ``dtype`` and ``shape`` (``None``: any size)."""
+    value = state.get(key)
+    if not isinstance(value, torch.Tensor):
+        raise ValueError(
+            f"WorkerUpdater state entry {key!r}: expected a tensor, got {type(value).__name__}"
+        )
+    if (
+        value.dtype != dtype
+        or value.ndim != len(shape)
+        or any(want is not None and have != want for have, want in zip(value.shape, shape))
+    ):
+        expected = tuple("n" if want is None else want for want in shape)
+        raise ValueError(
+            f"WorkerUpdater state entry {key!r}: expected a {dtype} tensor of shape {expected}, "
+            f"got {value.dtype} {tuple(value.shape)}"
+        )
+    return value.detach().cpu()
 
 
 def _empty(horizon: int) -> dict[str, torch.Tensor]:
