@@ -170,10 +170,15 @@ class EpisodeUpdates:
     def _check_lists(
         self, cells: list[int], nodes: list[int], rewards: list[float], flags: list[bool]
     ) -> tuple[list[int], list[int], list[float], list[bool]]:
-        """The value checks of one episode given as Python lists (returns them unchanged)."""
-        total = sum(rewards)
-        if total != total and any(r != r for r in rewards):  # NaN: the only value != itself
-            raise ValueError(f"reward contains NaN: {rewards}")
+        """The value checks of one episode given as Python lists (returns them unchanged).
+
+        Rewards must be finite, and so must the sum of their absolute values: then every return
+        ``G``, every importance-weighted value and every running mean is finite (docs/algorithm.md,
+        "Update"), so the statistics never hold NaN (``inf * 0`` is NaN) or an infinity.
+        """
+        total = sum(map(abs, rewards))
+        if total - total != 0.0:  # NaN or inf (finite values give exactly 0)
+            _refuse_rewards(rewards)
         if min(cells) < 0 or max(cells) >= self.num_cells:
             raise ValueError(f"cell must lie in [0, {self.num_cells}), got values {cells}")
         sizes = self._tree_sizes()
@@ -235,3 +240,18 @@ class EpisodeUpdates:
             self._apply(*episode)
         if checked:
             self._invalidate()
+
+
+def _refuse_rewards(rewards: list[float]) -> None:
+    """Raises the error for an episode whose rewards are not all finite or whose sum overflows."""
+    if any(reward != reward for reward in rewards):  # NaN: the only value != itself
+        raise ValueError(f"reward contains NaN: {rewards}")
+    if any(math.isinf(reward) for reward in rewards):
+        raise ValueError(
+            f"reward contains inf: {rewards}; LCBT needs finite rewards (an infinite return would "
+            "turn the running means Q_hat into NaN)"
+        )
+    raise ValueError(
+        f"the absolute rewards of an episode sum to more than float64 holds: {rewards}; "
+        "scale the rewards down"
+    )

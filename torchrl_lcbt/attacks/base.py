@@ -226,6 +226,78 @@ class ActionAttack(Transform):
     def _init_buffers(self, numel: int) -> None:
         """Allocates per-environment buffers for ``numel`` environments."""
 
+    def _check_action(self, action: Any, batch_size: torch.Size) -> None:
+        """Raises, naming the action spec, unless ``action`` is a float tensor ``[*batch, d]``."""
+        dim = self._run.action_dim
+        if (
+            type(action) is torch.Tensor
+            and action.is_floating_point()
+            and dim is not None
+            and action.shape[:-1] == batch_size
+            and action.shape[-1] == dim
+        ):
+            return
+        spec = self._action_spec()
+        dim = self._run.action_dim = int(spec.shape[-1])
+        if not isinstance(action, torch.Tensor):
+            raise TypeError(
+                f"action ({self.action_key!r}) must be a tensor of the action spec ({spec.dtype}, "
+                f"last dimension {dim}), got {type(action).__name__}"
+            )
+        if not action.is_floating_point():
+            raise TypeError(
+                f"action ({self.action_key!r}) must be a floating-point tensor, as the action "
+                f"spec ({spec.dtype}, shape {tuple(spec.shape)}); got dtype {action.dtype} "
+                "(convert the policy's output, e.g. action.to(torch.float32))"
+            )
+        expected = (*batch_size, dim)
+        if tuple(action.shape) != expected:
+            raise ValueError(
+                f"action ({self.action_key!r}) must have shape {expected}: the batch "
+                f"{tuple(batch_size)} and the action spec's last dimension {dim} (spec shape "
+                f"{tuple(spec.shape)}); got {tuple(action.shape)}"
+            )
+
+    def _check_replacement(
+        self, replacement: Any, expected: torch.Size, action_dtype: torch.dtype, source: str
+    ) -> torch.Tensor:
+        """The attacker's actions, checked as the agent's are, and to lie inside the action box.
+
+        An attacker plays actions of the action space (docs/algorithm.md, "Threat model"): a
+        replacement outside the spec's box is refused rather than clipped, as it would be an
+        attack stronger than the threat model allows.
+        """
+        spec = self._action_spec()
+        if not isinstance(replacement, torch.Tensor):
+            raise TypeError(
+                f"{source} must return a tensor of the action spec ({spec.dtype}, shape "
+                f"{tuple(expected)}), got {type(replacement).__name__}"
+            )
+        if not replacement.is_floating_point():
+            raise TypeError(
+                f"{source} must return floating-point actions, as the action spec "
+                f"({spec.dtype}); got dtype {replacement.dtype}"
+            )
+        if replacement.shape != expected:
+            raise ValueError(
+                f"{source} must return actions of shape {tuple(expected)}, got "
+                f"{tuple(replacement.shape)} (the attacked rows by the action spec's last "
+                "dimension)"
+            )
+        no_nan(source, replacement)
+        executed = replacement.to(action_dtype)
+        low = spec.space.low.reshape(-1, expected[-1])[0].to(executed.device, action_dtype)
+        high = spec.space.high.reshape(-1, expected[-1])[0].to(executed.device, action_dtype)
+        outside = ((executed < low) | (executed > high)).any(-1)
+        if bool(outside.any()):
+            row = int(outside.nonzero()[0])
+            raise ValueError(
+                f"{source} returned {executed[row].tolist()}, outside the action spec's box "
+                f"[{low.tolist()}, {high.tolist()}]: the attacker must play actions of the "
+                "action space"
+            )
+        return replacement
+
     def _in_warmup(self) -> bool:
         # docs/algorithm.md, "Warm-up": no attack while k <= K_warm, k being the 1-based index of the running episode.
         return self.completed_episodes < self.warmup_episodes
@@ -238,6 +310,7 @@ class ActionAttack(Transform):
         action = tensordict.get(self.action_key)
         obs = tensordict.get(self.observation_key)
         batch_size = tensordict.batch_size
+        self._check_action(action, batch_size)
         self._ensure_state(batch_size)
         numel = batch_size.numel()
         flat_action = action.reshape(numel, -1)
@@ -472,6 +545,14 @@ class ActionAttack(Transform):
             state["step_count"] = self._step_count.clone()
         return state
 
+    def set_container(self, container) -> None:
+        self._run.action_dim = None  # another env: its action spec is read again
+        super().set_container(container)
+
+    def reset_parent(self) -> None:
+        self._run.action_dim = None
+        super().reset_parent()
+
     def set_extra_state(self, state: dict[str, Any]) -> None:
         """Restores :meth:`get_extra_state`, once all of it is checked (nothing changes on an error).
 
@@ -584,6 +665,7 @@ class _RunState:
         "pending",
         "every",
         "num_attacked",
+        "action_dim",
     )
 
     def __init__(self) -> None:
@@ -595,3 +677,5 @@ class _RunState:
         self.every = True
         # Rows attacked at the current step (set before _replace, which may use it to skip masks).
         self.num_attacked: int | None = None
+        # The action spec's last dimension, read at the first step (the action check's fast path).
+        self.action_dim: int | None = None

@@ -18,7 +18,11 @@ class OracleAttack(ActionAttack):
 
     Args:
         worst_action: ``worst_action(obs, step) -> action``: states ``[n, obs_dim]`` and 0-based step
-            indices ``[n]`` to actions ``[n, d]``, the worst action under the target policy.
+            indices ``[n]`` to actions ``[n, d]``, the worst action under the target policy. Its
+            actions are checked as the agent's are: a floating-point tensor ``[n, d]`` without
+            NaN, and inside the action spec's box (an attacker plays actions of the action space;
+            one outside is refused, not clipped). Each failure raises before the step runs, so no
+            counter moves.
         target: the target action set.
         warmup_episodes: :math:`K_{warm}`, episodes passed through before attacking.
         action_key: the action entry. Default: ``"action"``.
@@ -67,12 +71,7 @@ class OracleAttack(ActionAttack):
             return action[:0], missing, missing.clone()
         with torch.no_grad():
             replacement = self.worst_action(obs[attacked], step[attacked])
-        expected = action[attacked].shape
-        if not isinstance(replacement, torch.Tensor) or replacement.shape != expected:
-            shape = (
-                tuple(replacement.shape) if isinstance(replacement, torch.Tensor) else replacement
-            )
-            raise ValueError(
-                f"worst_action must return actions of shape {tuple(expected)}, got {shape}"
-            )
+        replacement = self._check_replacement(
+            replacement, action[attacked].shape, action.dtype, "worst_action"
+        )
         return replacement, missing, missing.clone()

@@ -121,11 +121,13 @@ class GridPartition:
         low, width, last, strides, arrays = constants
         if arrays is not None and not obs.requires_grad:
             low_np, width_np, last_np, strides_np = arrays
-            coords = np.floor((obs.numpy() - low_np) / width_np).astype(np.int64)
-            coords = np.minimum(np.maximum(coords, 0), last_np)
+            # Clamped before the integer cast: casting inf or a quotient beyond int64 is undefined
+            # (it gives INT64_MIN, cell 0), so the nearest edge cell is chosen in floating point.
+            quotient = np.floor((obs.numpy() - low_np) / width_np)
+            coords = np.minimum(np.maximum(quotient, 0), last_np).astype(np.int64)
             return torch.from_numpy((coords * strides_np).sum(-1))
-        coords = torch.floor((obs - low) / width).long()
-        coords = torch.minimum(coords.clamp_min(0), last)
+        quotient = torch.floor((obs - low) / width)
+        coords = torch.minimum(quotient.clamp_min(0), last.to(quotient.dtype)).long()
         return (coords * strides).sum(-1)
 
     def _cell_one(self, row: list[float], dtype: torch.dtype) -> int | None:
@@ -135,7 +137,8 @@ class GridPartition:
         subtraction and division is done in float64 and rounded to float32, which gives the
         correctly rounded float32 result (float64 has more than twice float32's precision, so the
         double rounding cannot differ). ``None`` (use :meth:`_cell`) for other dtypes and for
-        values that are not finite or do not fit a float32.
+        values that are not finite or do not fit a float32 (:meth:`_cell` puts those in the nearest
+        edge cell too).
         """
         constants = self._row_constants.get(dtype)
         if constants is None:

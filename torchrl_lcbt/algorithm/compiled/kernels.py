@@ -239,9 +239,11 @@ def _check(rows, lengths, cells, nodes, rewards, attacked, horizon, num_cells, m
         row, length = rows[position], lengths[position]
         if not 1 <= length <= horizon:
             return position
+        total = 0.0
         for step in range(length):
             reward = rewards[row, step]
-            if reward != reward:
+            total += abs(reward)
+            if total - total != 0.0:  # NaN or inf, of a reward or of the sum (LCBT._check_lists)
                 return position
             if not 0 <= cells[row, step] < num_cells:
                 return position
