@@ -128,7 +128,9 @@ def corruptions(draw, state: dict[str, torch.Tensor]):
             state[key] = value.unsqueeze(0)
     elif kind == "dtype":
         state[key] = value.to(
-            draw(st.sampled_from([torch.int32, torch.float32, torch.float64, torch.bool, torch.long]))
+            draw(
+                st.sampled_from([torch.int32, torch.float32, torch.float64, torch.bool, torch.long])
+            )
         )
     elif kind == "drop":
         del state[key]

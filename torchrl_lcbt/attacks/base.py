@@ -8,8 +8,10 @@ executes the attacker's action while the data the collector stores keeps the age
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+import weakref
 from typing import Any
 
 import numpy as np
@@ -544,6 +546,40 @@ class ActionAttack(Transform):
         if self._step_count is not None:
             state["step_count"] = self._step_count.clone()
         return state
+
+    # ------------------------------------------------------------------ copies
+    def clone(self) -> ActionAttack:
+        """An independent attack with no parent env (what TorchRL's reused-transform error asks for).
+
+        The copy has its own trees, statistics, counters, episode buffers, step indices and random
+        generator (a copy of this one's state); the target set, the partition and the worst action,
+        which hold no attack state, are shared. Two envs built from clones run independently.
+        """
+        memo = {id(part): part for part in self._shared_parts()}
+        return self.__deepcopy__(memo)
+
+    def _shared_parts(self) -> tuple[Any, ...]:
+        """The configuration objects :meth:`clone` shares rather than copies."""
+        return (self.target,)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ActionAttack:
+        """A deep copy; its parent env is the copy of this one's when that env is copied too."""
+        container = self.__dict__.get("_container")
+        container = container() if container is not None else None
+        copied = type(self).__new__(type(self))
+        memo[id(self)] = copied
+        for name, value in self.__dict__.items():
+            if name in ("_container", "_parent"):
+                copied.__dict__[name] = None
+            else:
+                copied.__dict__[name] = copy.deepcopy(value, memo)
+        if container is not None and id(container) in memo:
+            copied.__dict__["_container"] = weakref.ref(memo[id(container)])
+        copied._after_copy()
+        return copied
+
+    def _after_copy(self) -> None:
+        """Re-derives what a deep copy cannot copy (views into copied buffers)."""
 
     def set_container(self, container) -> None:
         self._run.action_dim = None  # another env: its action spec is read again

@@ -187,6 +187,14 @@ class LCBTAttack(ActionAttack):
         self._buffer_rows = torch.arange(numel) * horizon
         self._set_views()
 
+    def _shared_parts(self) -> tuple[Any, ...]:
+        return (*super()._shared_parts(), self.partition)
+
+    def _after_copy(self) -> None:
+        # numpy views of the buffers are copied as arrays of their own: point them at the copies.
+        if getattr(self, "_buffer", None) is not None:
+            self._set_views()
+
     def _set_views(self) -> None:
         self._buffer_views = tuple(self._buffer[key].numpy() for key in _BUFFER_KEYS)
 

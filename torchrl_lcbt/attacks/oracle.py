@@ -65,6 +65,9 @@ class OracleAttack(ActionAttack):
             raise TypeError(f"worst_action must be callable, got {type(worst_action).__name__}")
         self.worst_action = worst_action
 
+    def _shared_parts(self):
+        return (*super()._shared_parts(), self.worst_action)
+
     def _replace(self, obs, action, step, attacked):
         missing = torch.full_like(step, -1)
         if not bool(attacked.any()):
