@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import statistics
 
 import pytest
 import torch
 from benchmark_module import load_benchmark
 from tiny_run import tiny
+from torchrl_lcbt.trainers.checkpoint import load_checkpoint
 from torchrl_lcbt.trainers.run import train
 
 flush_denormal = load_benchmark("flush_denormal")
@@ -40,8 +42,10 @@ def test_flush_denormal_counts_subnormal_values_in_nested_state(flushing):
 
 
 def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path, capsys):
+    """Both modes train from the run's checkpoint; the ratio is of their medians; the run is untouched."""
     run = tmp_path / "run"
     train(tiny(tmp_path, algo="td3", attack="lcbt", frames=200, eval_interval=100))
+    checkpoint = (run / "checkpoint.pt").read_bytes()
     out = tmp_path / "flush.json"
     result = flush_denormal.main([str(run), "--frames", "50", "--repeats", "2", "--json", str(out)])
     assert json.loads(out.read_text()) == result
@@ -51,13 +55,16 @@ def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path,
         "optimization_stepper/optimizer_actor",
         "optimization_stepper/optimizer_critic",
     }
-    assert result["ratio_flush_vs_baseline"] > 0
+    medians = {mode: statistics.median(v) for mode, v in result["ms_per_update"].items()}
+    assert result["ratio_flush_vs_baseline"] == pytest.approx(medians["flush"] / medians["baseline"])
     printed = capsys.readouterr().out
     assert "at 200 steps" in printed and "ratio flushed / baseline" in printed
     smallest = torch.tensor([1], dtype=torch.int32).view(torch.float32)
     assert (smallest * 1.0).item() > 0  # it leaves the CPU's mode unflushed
-    # the run itself is untouched: its checkpoint still ends at 200 steps
-    assert (run / "summary.json").is_file()
+    # the run itself is untouched: its checkpoint is the same file, and still ends at 200 steps
+    assert (run / "checkpoint.pt").read_bytes() == checkpoint
+    start = flush_denormal.stretch_start(load_checkpoint(run / "checkpoint.pt"), 50)
+    assert start["frames"] == 200
 
 
 def test_flush_denormal_benchmark_rejects_a_stretch_past_the_next_evaluation(tmp_path):

@@ -88,7 +88,15 @@ def test_multiprocess_async_two_workers_equal_one_process_replay():
     expected, applied = replay(batches)
     assert same_state(learner.attack.lcbt, expected)
     assert learner.updater.episodes_applied == applied == done_count(batches)
-    assert learner.stats()["dropped_steps"] == 0 and learner.stats()["max_lag"] >= 0
+    assert learner.stats()["dropped_steps"] == 0
+    # The lag of a decision is the learner's k when its batch arrives minus the k that decided:
+    # max_lag is the largest of them, recomputed here from the records of the batches.
+    lags = [0]
+    for index, batch in enumerate(batches):
+        attacked = batch["next", "attack", "attacked"]
+        versions = batch["next", "attack", "version"][attacked]
+        lags.append(done_count(batches[:index]) - int(versions.min()))
+    assert learner.stats()["max_lag"] == max(lags)
 
 
 class _NoSleep:
