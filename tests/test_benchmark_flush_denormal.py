@@ -56,7 +56,9 @@ def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path,
         "optimization_stepper/optimizer_critic",
     }
     medians = {mode: statistics.median(v) for mode, v in result["ms_per_update"].items()}
-    assert result["ratio_flush_vs_baseline"] == pytest.approx(medians["flush"] / medians["baseline"])
+    assert result["ratio_flush_vs_baseline"] == pytest.approx(
+        medians["flush"] / medians["baseline"]
+    )
     printed = capsys.readouterr().out
     assert "at 200 steps" in printed and "ratio flushed / baseline" in printed
     smallest = torch.tensor([1], dtype=torch.int32).view(torch.float32)

@@ -144,3 +144,38 @@ def test_shared_state_scheme_pickles_for_workers_and_needs_explicit_weights():
     assert scheme.timeout == 5.0
     with pytest.raises(ValueError, match="sends the state it is given"):
         scheme.prepare_weights(None, "env.transform[1]", scheme._strategy)
+
+
+class _Process:
+    def __init__(self, alive: bool) -> None:
+        self.alive, self.exitcode = alive, None if alive else -9
+
+    def is_alive(self) -> bool:
+        return self.alive
+
+
+class _SlowAcks:
+    """An ack queue that is empty for ``empty`` waits, then holds the acknowledgement."""
+
+    def __init__(self, empty: int) -> None:
+        self.empty, self.waits = empty, 0
+
+    def get(self, timeout=None):
+        import queue
+
+        self.waits += 1
+        if self.waits <= self.empty:
+            raise queue.Empty
+        return "ack"
+
+
+def test_shared_state_scheme_waits_for_a_slow_live_worker_and_reports_a_dead_one():
+    """The ack wait ends on the ack or on the worker's death, never on a clock by default."""
+    scheme = LCBTStateScheme()
+    slow = _SlowAcks(empty=50)  # 50 empty waits: longer than any fixed timeout would allow
+    scheme._ack_queues, scheme._processes = {0: slow}, [_Process(alive=True)]
+    scheme._wait_for_ack()
+    assert slow.waits == 51
+    scheme._ack_queues, scheme._processes = {0: _SlowAcks(empty=10**9)}, [_Process(alive=False)]
+    with pytest.raises(TimeoutError, match="worker 0 exited \\(code -9\\) before acknowledging"):
+        scheme._wait_for_ack()

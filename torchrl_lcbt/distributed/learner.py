@@ -55,7 +55,9 @@ class AttackLearner:
             like the workers' (same LCBT settings, partition and target); it is not put in any env.
         receiver_path: where each worker collector finds its env's receiver, e.g.
             ``receiver_path(make_worker_env())`` (:func:`~torchrl_lcbt.receiver_path`).
-        state_timeout: seconds a multi-process worker may take to acknowledge a pushed state.
+        state_timeout: seconds after which a multi-process worker that is alive but has not
+            acknowledged a pushed state is declared stuck. Default ``None``: wait while it lives
+            (see :class:`~torchrl_lcbt.LCBTStateScheme`).
 
     Examples:
         >>> import torch
@@ -85,7 +87,7 @@ class AttackLearner:
     """
 
     def __init__(
-        self, attack: LCBTAttack, receiver_path: str, *, state_timeout: float = 60.0
+        self, attack: LCBTAttack, receiver_path: str, *, state_timeout: float | None = None
     ) -> None:
         if not isinstance(attack, LCBTAttack):
             raise TypeError(f"attack must be an LCBTAttack, got {type(attack).__name__}")
@@ -100,7 +102,7 @@ class AttackLearner:
             )
         self.attack = attack
         self.receiver_path = receiver_path
-        self.state_timeout = float(state_timeout)
+        self.state_timeout = None if state_timeout is None else float(state_timeout)
         self.updater = WorkerUpdater(attack)
         self.frames = 0
         self.attack_cost = 0

@@ -32,6 +32,8 @@ from torchrl_lcbt.distributed.shared_state import AttackStateReceiver
 
 __all__ = ["LCBTStateScheme"]
 
+_POLL = 0.5  # seconds between two looks at a worker's process while waiting for its ack
+
 
 class LCBTStateScheme(MultiProcessWeightSyncScheme):
     """Sends the attack state (a TensorDict) to every worker's :class:`AttackStateReceiver`.
@@ -42,13 +44,20 @@ class LCBTStateScheme(MultiProcessWeightSyncScheme):
     does both. ``send`` blocks until every worker has acknowledged the state (staged for its next
     decision), so with a synchronous collector every decision of the next batch uses it.
 
+    Waiting for an acknowledgement is waiting on an event, not on a clock: ``send`` returns when the
+    worker acknowledges and raises as soon as the worker's process is found dead, however slow a
+    loaded machine makes the worker (its start included).
+
     Args:
-        timeout: seconds to wait for each worker's acknowledgement. Default: 60.
+        timeout: seconds after which a worker that is alive but has not acknowledged is declared
+            stuck. Default ``None``: wait while the worker's process lives (60 s where the
+            collector does not expose its processes).
     """
 
-    def __init__(self, timeout: float = 60.0) -> None:
+    def __init__(self, timeout: float | None = None) -> None:
         super().__init__(strategy="tensordict", sync=True)
-        self.timeout = float(timeout)
+        self.timeout = None if timeout is None else float(timeout)
+        self._processes = None
 
     # ------------------------------------------------------------------ sender (the learner)
     def _init_on_sender_impl(
@@ -72,8 +81,16 @@ class LCBTStateScheme(MultiProcessWeightSyncScheme):
             devices=[torch.device("cpu")] * num_workers,
             ctx=ctx,
         )
+        # The collector's worker processes (started before the first send), to tell a slow worker
+        # from a dead one while waiting.
+        self._processes = getattr(context, "procs", None)
         for transport in self._iterate_transports():
             transport.timeout = self.timeout
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state["_processes"] = None  # the sender's process handles stay in the sender
+        return state
 
     def prepare_weights(self, weights, model_id, strategy, context=None):
         if weights is None:
@@ -88,18 +105,37 @@ class LCBTStateScheme(MultiProcessWeightSyncScheme):
         # TorchRL only logs a missing acknowledgement; a worker that never got the state must stop
         # the run instead (its decisions would silently use stale trees).
         timeout = self.timeout if timeout is None else timeout
+        processes = self._processes
+        if timeout is None and processes is None:
+            timeout = 60.0  # no process to watch: a clock is the only way to see a dead worker
         if worker_ids is None:
             targets = list(self._ack_queues)
         else:
             targets = [worker_ids] if isinstance(worker_ids, int) else list(worker_ids)
         for worker in targets:
-            try:
-                self._ack_queues[worker].get(timeout=timeout)
-            except queue.Empty:
-                raise TimeoutError(
-                    f"collection worker {worker} did not acknowledge the attack state within "
-                    f"{timeout:g} s: it is dead or stuck"
-                ) from None
+            process = (
+                processes[worker] if processes is not None and worker < len(processes) else None
+            )
+            waited = 0.0
+            while True:
+                # Short waits on the acknowledgement, each followed by a look at the worker's
+                # process: the answer is the ack, or the worker's death, whichever comes first.
+                step = _POLL if timeout is None else min(_POLL, max(timeout - waited, 0.0))
+                try:
+                    self._ack_queues[worker].get(timeout=step)
+                    break
+                except queue.Empty:
+                    waited += step
+                if process is not None and not process.is_alive():
+                    raise TimeoutError(
+                        f"collection worker {worker} exited (code {process.exitcode}) before "
+                        "acknowledging the attack state: it is dead"
+                    ) from None
+                if timeout is not None and waited >= timeout:
+                    raise TimeoutError(
+                        f"collection worker {worker} did not acknowledge the attack state within "
+                        f"{timeout:g} s: it is dead or stuck"
+                    ) from None
 
     # ------------------------------------------------------------------ receiver (each worker)
     def _init_on_receiver_impl(self, *, model_id: str, context: Any = None, **kwargs: Any) -> None:
