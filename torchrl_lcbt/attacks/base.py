@@ -265,7 +265,7 @@ class ActionAttack(Transform):
     ) -> torch.Tensor:
         """The attacker's actions, checked as the agent's are, and to lie inside the action box.
 
-        An attacker plays actions of the action space (docs/algorithm.md, "Threat model"): a
+        An attacker plays actions of the action space (docs/algorithm.md, "The threat model in plain words"): a
         replacement outside the spec's box is refused rather than clipped, as it would be an
         attack stronger than the threat model allows.
         """
