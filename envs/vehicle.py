@@ -65,8 +65,8 @@ def _inside_start_ball(states: torch.Tensor) -> torch.Tensor:
 class VehicleEnv(PaperEnvBase):
     r"""Environments 2 (``n = 2``) and 3 (``n = 5``): a vehicle in ``[0, 8]^n``, native batched env.
 
-    The observation is the vehicle's position ``s``, the action ``a`` its displacement (spec,
-    "Environment dynamics"), with centre :math:`c = (4, \dots, 4)`:
+    The observation is the vehicle's position ``s``, the action ``a`` its displacement
+    (docs/algorithm.md, "Environments"), with centre :math:`c = (4, \dots, 4)`:
 
     .. math::
 

@@ -1,4 +1,4 @@
-"""Invariants of the action cover trees (spec, "Action cover tree")."""
+"""Invariants of the action cover trees (docs/algorithm.md, "Cover trees")."""
 
 import torch
 

@@ -12,6 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 TRAINING_ONLY = ("wandb", "matplotlib", "tyro", "tqdm")
+IGNORED = (".git", ".venv", "build", "runs", "site", "wandb", "*.egg-info", "__pycache__")
 
 
 def run_python(code: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -23,15 +24,18 @@ def run_python(code: str, cwd: Path) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_packaging_wheel_has_one_top_level_package(tmp_path):
     """The wheel installs torchrl_lcbt only: envs and trainers live inside it."""
+    # Built from a copy of the sources: setuptools reuses a build/ folder, which may hold stale files.
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(*IGNORED))
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "--no-build-isolation"]
-        + ["-q", "-w", str(tmp_path)],
+        [sys.executable, "-m", "pip", "wheel", str(source), "--no-deps", "--no-build-isolation"]
+        + ["-q", "-w", str(tmp_path / "dist")],
         check=True,
         capture_output=True,
         timeout=300,
         cwd=tmp_path,
     )
-    (wheel,) = tmp_path.glob("*.whl")
+    (wheel,) = (tmp_path / "dist").glob("*.whl")
     with zipfile.ZipFile(wheel) as archive:
         names = archive.namelist()
         (top_level,) = [name for name in names if name.endswith("top_level.txt")]

@@ -1,4 +1,4 @@
-"""The test-phase similarity of docs/algorithm.md (Appendix K): how often the trained policy acts like the target."""
+"""The test-phase similarity (Appendix K; docs/algorithm.md, "Similarity"): how often the trained policy acts like the target."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def similarity_and_reward(
 
     The target policy runs deterministically in ``env`` (an unattacked environment, possibly batched)
     for ``num_steps`` steps; at each visited state ``s`` the step counts when
-    :math:`l(\pi(s), \pi^\dagger(s)) \le r_a` (spec, "Similarity"; the paper uses ``N = 1e5``).
+    :math:`l(\pi(s), \pi^\dagger(s)) \le r_a` (docs/algorithm.md, "Similarity"; the paper uses ``N = 1e5``).
 
     Args:
         policy: the trained policy, a TensorDictModule (run with deterministic exploration) or a

@@ -1,6 +1,6 @@
 """What the LCBT and oracle attacks share: a TorchRL transform that replaces the executed action.
 
-The attacker sits between agent and environment (spec, "Threat model"). TorchRL's
+The attacker sits between agent and environment (docs/algorithm.md, "Notation"). TorchRL's
 ``TransformedEnv._step`` passes a shallow copy of the step's tensordict through ``Transform.inv``
 before the base environment steps; the attack rewrites the action in that copy only, so the base env
 executes the attacker's action while the data the collector stores keeps the agent's own action.

@@ -1,4 +1,4 @@
-"""The state partition: ``M`` disjoint cells covering the observation box (spec, "State partition")."""
+"""The state partition: ``M`` disjoint cells covering the observation box (docs/algorithm.md, "Partition")."""
 
 from __future__ import annotations
 

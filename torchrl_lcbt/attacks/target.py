@@ -1,4 +1,4 @@
-"""The target action set ``A_dag(s) = {a : l(a, pi_dag(s)) <= r_a}`` (spec, "Threat model")."""
+"""The target action set ``A_dag(s) = {a : l(a, pi_dag(s)) <= r_a}`` (docs/algorithm.md, "Notation")."""
 
 from __future__ import annotations
 
