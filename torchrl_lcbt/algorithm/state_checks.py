@@ -97,6 +97,22 @@ def _first(mask: torch.Tensor) -> int:
     return int(mask.nonzero()[0, 0])
 
 
+def _sizes(tensors, key: str, horizon: int, column: str, wrong, what: str) -> torch.Tensor:
+    """The per-tree counts ``tensors[key]``: ``horizon`` of them, none ``wrong``, none larger than
+    the entries of ``column`` (so that their sum cannot overflow into a matching length)."""
+    sizes = _shape(tensors, key, (horizon,))
+    total = tensors[column].shape[0] if tensors[column].ndim == 1 else 0
+    bad = wrong(sizes) | (sizes > total)
+    if bool(bad.any()):
+        step = _first(bad)
+        raise _fail(
+            key,
+            f"tree {step} has {int(sizes[step])} {what}, and at most the {total} entries of "
+            f"{column}",
+        )
+    return sizes
+
+
 def check_trees(
     state: Mapping[str, Any], horizon: int, low: torch.Tensor, high: torch.Tensor
 ) -> dict[str, torch.Tensor]:
@@ -120,16 +136,14 @@ def check_trees(
     """
     state = _as_dict(state)
     tensors = _tensors(state, _TREE_KEYS)
-    sizes = _shape(tensors, "tree_sizes", (horizon,))
-    total = tensors["tree_depth"].shape[0] if tensors["tree_depth"].ndim == 1 else -1
-    bad = (sizes < 3) | (sizes % 2 == 0) | (sizes > max(total, 3))
-    if bool(bad.any()):
-        step = _first(bad)
-        raise _fail(
-            "tree_sizes",
-            f"tree {step} has {int(sizes[step])} nodes; a tree has 1 + 2j >= 3 nodes (the root and "
-            "pairs of children), and at most as many as the state's tree_depth holds",
-        )
+    sizes = _sizes(
+        tensors,
+        "tree_sizes",
+        horizon,
+        "tree_depth",
+        lambda sizes: (sizes < 3) | (sizes % 2 == 0),
+        "nodes; a tree has 1 + 2j >= 3 nodes (the root and pairs of children)",
+    )
     nodes = int(sizes.sum())
     dim = low.shape[0]
     for key in ("tree_depth", "tree_index", "tree_left"):
@@ -262,16 +276,9 @@ def check_statistics(
     """
     state = _as_dict(state)
     tensors = _tensors(state, _STATS_KEYS)
-    sizes = _shape(tensors, "stats_sizes", (horizon,))
-    total = tensors["stats_cell"].shape[0] if tensors["stats_cell"].ndim == 1 else -1
-    bad = (sizes < 0) | (sizes > max(total, 0))
-    if bool(bad.any()):
-        step = _first(bad)
-        raise _fail(
-            "stats_sizes",
-            f"tree {step} has {int(sizes[step])} entries, expected between 0 and the {total} "
-            "entries of stats_cell",
-        )
+    sizes = _sizes(
+        tensors, "stats_sizes", horizon, "stats_cell", lambda sizes: sizes < 0, "entries (>= 0)"
+    )
     entries = int(sizes.sum())
     for key in ("stats_cell", "stats_node", "stats_count", "stats_mean"):
         _shape(tensors, key, (entries,))

@@ -241,17 +241,7 @@ class ActionAttack(Transform):
             return
         spec = self._action_spec()
         dim = self._run.action_dim = int(spec.shape[-1])
-        if not isinstance(action, torch.Tensor):
-            raise TypeError(
-                f"action ({self.action_key!r}) must be a tensor of the action spec ({spec.dtype}, "
-                f"last dimension {dim}), got {type(action).__name__}"
-            )
-        if not action.is_floating_point():
-            raise TypeError(
-                f"action ({self.action_key!r}) must be a floating-point tensor, as the action "
-                f"spec ({spec.dtype}, shape {tuple(spec.shape)}); got dtype {action.dtype} "
-                "(convert the policy's output, e.g. action.to(torch.float32))"
-            )
+        _check_float(action, f"action ({self.action_key!r}) must be", spec)
         expected = (*batch_size, dim)
         if tuple(action.shape) != expected:
             raise ValueError(
@@ -265,21 +255,12 @@ class ActionAttack(Transform):
     ) -> torch.Tensor:
         """The attacker's actions, checked as the agent's are, and to lie inside the action box.
 
-        An attacker plays actions of the action space (docs/algorithm.md, "The threat model in plain words"): a
-        replacement outside the spec's box is refused rather than clipped, as it would be an
-        attack stronger than the threat model allows.
+        An attacker plays actions of the action space (docs/algorithm.md, "The threat model in
+        plain words"): a replacement outside the spec's box is refused rather than clipped, as it
+        would be an attack stronger than the threat model allows.
         """
         spec = self._action_spec()
-        if not isinstance(replacement, torch.Tensor):
-            raise TypeError(
-                f"{source} must return a tensor of the action spec ({spec.dtype}, shape "
-                f"{tuple(expected)}), got {type(replacement).__name__}"
-            )
-        if not replacement.is_floating_point():
-            raise TypeError(
-                f"{source} must return floating-point actions, as the action spec "
-                f"({spec.dtype}); got dtype {replacement.dtype}"
-            )
+        _check_float(replacement, f"{source} must return", spec)
         if replacement.shape != expected:
             raise ValueError(
                 f"{source} must return actions of shape {tuple(expected)}, got "
@@ -653,6 +634,21 @@ class ActionAttack(Transform):
             f"{type(self).__name__}(radius={self.target.radius}, "
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
+        )
+
+
+def _check_float(value: Any, subject: str, spec: Bounded) -> None:
+    """Raises unless ``value`` is a floating-point tensor (``subject``: "action ('action') must be")."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(
+            f"{subject} a tensor of the action spec ({spec.dtype}, shape {tuple(spec.shape)}), "
+            f"got {type(value).__name__}"
+        )
+    if not value.is_floating_point():
+        raise TypeError(
+            f"{subject} a floating-point tensor, as the action spec ({spec.dtype}, shape "
+            f"{tuple(spec.shape)}); got dtype {value.dtype} (convert it, e.g. with "
+            ".to(torch.float32))"
         )
 
 
