@@ -21,6 +21,7 @@ def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
 
 
+@pytest.mark.slow
 def test_agent_deviations_reports_every_step_and_the_buffer_attack_rate(
     tmp_path, monkeypatch, capsys
 ):

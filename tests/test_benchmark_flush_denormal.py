@@ -41,6 +41,7 @@ def test_flush_denormal_counts_subnormal_values_in_nested_state(flushing):
         torch.set_flush_denormal(False)
 
 
+@pytest.mark.slow
 def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path, capsys):
     """Both modes train from the run's checkpoint; the ratio is of their medians; the run is untouched."""
     run = tmp_path / "run"
@@ -69,6 +70,7 @@ def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path,
     assert start["frames"] == 200
 
 
+@pytest.mark.slow
 def test_flush_denormal_benchmark_rejects_a_stretch_past_the_next_evaluation(tmp_path):
     train(tiny(tmp_path, algo="ddpg", attack="none", frames=200, eval_interval=100))
     with pytest.raises(SystemExit, match="--frames must be below 100"):

@@ -41,6 +41,7 @@ def _error(capsys, argv: list[str]) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_trainers_cli_tiny_run_prints_summary(tmp_path, capsys):
     """A tiny attacked run exits 0, prints its summary and fills the run folder."""
     out = tmp_path / "run"

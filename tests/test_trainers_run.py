@@ -23,6 +23,8 @@ from torchrl_lcbt.trainers.run import resume_config, train
 
 torch.set_num_threads(1)
 
+pytestmark = pytest.mark.slow  # every test here trains at least one run
+
 
 @pytest.fixture(autouse=True)
 def _no_network(monkeypatch):
