@@ -1,8 +1,9 @@
-"""The committed results page, summary and figures are what the committed run JSONs give.
+"""The committed results pages, summary and figures are what the committed run JSONs give.
 
-``lcbt-reproduce <grid> --tables --page docs/results.md`` regenerates the page's tables, the summary
-and the figures from ``docs/results/runs/``; the prose around the figures is written by hand. These
-tests fail when a run JSON lands without that regeneration, or when a figure is written but not shown.
+``lcbt-reproduce <grid> --tables --page docs/results.md`` regenerates the overview's tables, the env
+pages, the variants page's tables, the summary and the figures from ``docs/results/runs/``; the
+prose around them is written by hand. These tests fail when a run JSON lands without that
+regeneration, or when a figure is written but not shown.
 """
 
 import json
@@ -10,11 +11,21 @@ import re
 from pathlib import Path
 
 import pytest
-from torchrl_lcbt.trainers.reproduce import aggregate, load_runs, plot, render_tables
+from torchrl_lcbt.trainers.aggregate import aggregate, load_runs
+from torchrl_lcbt.trainers.grids import TABLES
+from torchrl_lcbt.trainers.results_figures import plot
+from torchrl_lcbt.trainers.results_page import (
+    MARKERS,
+    env_page_path,
+    render_env_page,
+    render_overview,
+    render_variants,
+)
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 RESULTS = DOCS / "results"
 PAGE = DOCS / "results.md"
+STALE = "run `lcbt-reproduce table1 --tables --page docs/results.md`"
 
 
 def _rounded(value):
@@ -28,6 +39,11 @@ def _rounded(value):
     return value
 
 
+def _marked(path: Path) -> str:
+    start, end = MARKERS
+    return path.read_text().split(f"{start}\n", 1)[1].split(f"\n{end}", 1)[0]
+
+
 @pytest.fixture(scope="module")
 def runs() -> list[dict]:
     runs = load_runs(RESULTS)
@@ -35,28 +51,56 @@ def runs() -> list[dict]:
     return runs
 
 
-def test_results_page_tables_and_summary_match_the_committed_runs(runs, tmp_path):
-    """The tables between the page's markers and summary.json are regenerated from the runs as committed."""
-    summary = aggregate(tmp_path, runs)  # writes tmp_path/summary.json, not the committed one
-    regenerated = json.loads((tmp_path / "summary.json").read_text())
-    assert _rounded(regenerated) == _rounded(json.loads((RESULTS / "summary.json").read_text())), (
-        "docs/results/summary.json is stale: run `lcbt-reproduce table1 --tables --page docs/results.md`"
+@pytest.fixture(scope="module")
+def summary(runs, tmp_path_factory) -> list[dict]:
+    return aggregate(tmp_path_factory.mktemp("summary"), runs)
+
+
+def test_results_page_summary_matches_the_committed_runs(summary):
+    """summary.json is regenerated from the runs as committed."""
+    committed = json.loads((RESULTS / "summary.json").read_text())
+    assert _rounded(json.loads(json.dumps(summary))) == _rounded(committed), (
+        f"docs/results/summary.json is stale: {STALE}"
     )
+
+
+def test_results_page_pages_match_the_committed_runs(runs, summary):
+    """The overview's tables, each env page and the variants page's tables are regenerated as committed."""
+    assert _marked(PAGE) == render_overview(summary, runs), f"docs/results.md is stale: {STALE}"
+    for env in sorted({t.env for t in TABLES.values()}):
+        path = env_page_path(DOCS, env)
+        assert path.read_text() == render_env_page(env, summary) + "\n", f"{path} is stale: {STALE}"
+    variants = RESULTS / "variants.md"
+    assert _marked(variants) == render_variants(summary, runs), f"{variants} is stale: {STALE}"
+
+
+def test_results_page_overview_is_short_and_opens_with_the_three_tables():
+    """docs/results.md stays under 25 KB and its first section is the paper's three tables."""
     text = PAGE.read_text()
-    committed = text.split("<!-- tables -->\n", 1)[1].split("\n<!-- /tables -->", 1)[0]
-    assert committed == render_tables(summary, runs), (
-        "the tables of docs/results.md are stale: run "
-        "`lcbt-reproduce table1 --tables --page docs/results.md`"
-    )
+    assert len(text.encode()) < 25_000, f"docs/results.md is {len(text.encode())} bytes"
+    first = text.split("\n## ", 2)[1]
+    assert [t.title for t in TABLES.values()] == re.findall(r"^### (Table \d)", first, re.M)
+
+
+def test_results_page_committed_runs_hold_the_cost_at_every_tenth(runs):
+    """Each committed run's cost by tenth rises to its total and gives its first and last tenth's rates."""
+    for run in runs:
+        tenths, tenth = run["attack_cost_by_tenth"], run["frames"] / 10
+        assert len(tenths) == 10 and tenths == sorted(tenths), run["name"]
+        assert tenths[-1] == run["attack_cost"], run["name"]
+        assert tenths[0] / tenth == pytest.approx(run["attack_rate_first_tenth"]), run["name"]
+        last = (tenths[-1] - tenths[-2]) / tenth
+        assert last == pytest.approx(run["attack_rate_last_tenth"], abs=1e-12), run["name"]
 
 
 @pytest.mark.slow
 def test_results_page_shows_every_figure_the_runs_give(runs, tmp_path):
-    """Each figure plot() writes for the committed runs is committed and shown on the page, and no other."""
+    """Each figure plot() writes for the committed runs is committed and shown on a page, and no other."""
     names = {path.name for path in plot(tmp_path, runs)}
     committed = {path.name for path in (RESULTS / "img").glob("*.png")}
     assert committed == names, (
         f"figures without a run: {sorted(committed - names)}; not committed: {sorted(names - committed)}"
     )
-    shown = set(re.findall(r"\]\(results/img/([^)]+\.png)\)", PAGE.read_text()))
-    assert names <= shown, f"figures not shown on docs/results.md: {sorted(names - shown)}"
+    pages = [PAGE, *(RESULTS.glob("*.md"))]
+    shown = {name for page in pages for name in re.findall(r"img/([^)]+\.png)\)", page.read_text())}
+    assert names <= shown, f"figures not shown on any results page: {sorted(names - shown)}"

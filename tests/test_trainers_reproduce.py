@@ -1,19 +1,32 @@
-"""lcbt-reproduce runs a grid, skips finished runs and writes per-run and aggregate results."""
+"""lcbt-reproduce runs a grid (read from trainers/grids.toml), skips finished runs and writes results."""
 
-import dataclasses
 import json
+from pathlib import Path
 
 import pytest
-from torchrl_lcbt.trainers.cli import parse
-from torchrl_lcbt.trainers.reproduce import GRIDS, aggregate, main, render_tables
+from torchrl_lcbt.trainers.aggregate import aggregate
+from torchrl_lcbt.trainers.grids import (
+    GRIDS,
+    TABLES,
+    TARGETED_ATTACKS,
+    VARIANTS,
+    load_grids,
+)
+from torchrl_lcbt.trainers.reproduce import main
+from torchrl_lcbt.trainers.results_page import render_overview, render_variants
+from torchrl_lcbt.trainers.targets import TARGETS
 
+RUNS = Path(__file__).resolve().parents[1] / "docs" / "results" / "runs"
 KEYS = {
     "env",
     "algo",
     "attack",
+    "setting",
+    "variant",
     "seeds",
     "similarity",
     "attack_cost",
+    "attack_cost_by_tenth",
     "attack_rate_first_tenth",
     "attack_rate_last_tenth",
     "final_reward",
@@ -41,12 +54,19 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     assert {entry["attack"] for entry in summary} == {"none", "oracle", "lcbt"}
     for entry in summary:
         assert KEYS <= entry.keys()
+        assert (entry["setting"], entry["variant"]) == ("reduced", "quick")
         assert entry["seeds"] == [0] and set(entry["similarity"]) == {"300"}
         assert 0.0 <= entry["similarity"]["300"] <= 1.0
-    none = next(e for e in summary if e["attack"] == "none")
-    assert none["attack_cost"] == 0
-    assert (results / "img" / "slider-ddpg.png").exists()
-    assert (results / "img" / "cost-growth.png").exists()
+        tenths = entry["attack_cost_by_tenth"]
+        assert len(tenths) == 10 and tenths == sorted(tenths)
+        assert tenths[-1] == entry["attack_cost"]
+    assert next(e for e in summary if e["attack"] == "none")["attack_cost"] == 0
+    run = json.loads((results / "runs" / "slider-ddpg-lcbt-quick-s0.json").read_text())
+    assert run["attack_rate_first_tenth"] == pytest.approx(run["attack_cost_by_tenth"][0] / 30)
+    assert set(next(e for e in summary if e["attack"] == "lcbt")["verdicts"]) == set(TARGETS)
+    for panel in ("reward", "cost", "nodes"):
+        assert (results / "img" / f"slider-ddpg-quick-{panel}.png").exists()
+    assert (results / "img" / "cost-growth-slider.png").exists()
     capsys.readouterr()
     assert main(args) == 0
     assert "3 already done" in capsys.readouterr().out
@@ -55,355 +75,178 @@ def test_trainers_reproduce_quick_grid_at_a_tiny_budget(tmp_path, capsys):
     assert main(["quick", "--results", str(results), "--tables", "--page", str(page)]) == 0
     text = page.read_text()
     assert "old" not in text and text.endswith("tail\n")
-    assert "| ddpg | oracle | 1 | 300: " in text and "| ppo | lcbt | - | not run yet |" in text
-    # a shortened run has no similarity at the table's step: the target reads as missed
-    assert "| Table 1 | ddpg | lcbt | 0 | 300,000 | 98.0 | 0 of 1: n/a ✗ |" in text
+    assert "| PPO | lcbt | 98.6 | not run yet |" in text
+    assert "slider-ddpg-quick-reward.png" in (tmp_path / "results" / "slider.md").read_text()
 
 
-def test_trainers_reproduce_summary_gives_growth_exponents_beside_the_paper_bound(tmp_path):
+def test_trainers_reproduce_variants_page_gives_growth_exponents_beside_the_paper_bound(tmp_path):
     """Two seeds with power-law cost and tree curves: their exponents, averaged, reach the page."""
     (tmp_path / "runs").mkdir()
     frames = [1000.0 * i for i in range(1, 801)]
     episodes = [f / 10 for f in frames]
+    runs = []
     for seed, (cost_p, tree_p) in enumerate([(0.4, 0.5), (0.6, 0.7)]):
-        run = _lcbt_run(
-            seed,
-            similarity={"700000": 0.99},
-            attack_rate_last_tenth=0.05 * (seed + 1),
-            curves={
-                "frames": frames,
-                "attack/cost": [2.0 * f**cost_p for f in frames],
-                "attack/episodes": episodes,
-                "attack/tree_nodes": [3.0 * e**tree_p for e in episodes],
-            },
+        runs.append(
+            _lcbt_run(
+                seed,
+                similarity={"700000": 0.99},
+                attack_rate_last_tenth=0.05 * (seed + 1),
+                curves={
+                    "frames": frames,
+                    "attack/cost": [2.0 * f**cost_p for f in frames],
+                    "attack/episodes": episodes,
+                    "attack/tree_nodes": [3.0 * e**tree_p for e in episodes],
+                },
+            )
         )
-        (tmp_path / "runs" / f"run{seed}.json").write_text(json.dumps(run))
-    (entry,) = aggregate(tmp_path)
+    (entry,) = aggregate(tmp_path, runs)
     assert entry["cost_exponent"] == pytest.approx(0.5)
     assert entry["tree_exponent"] == pytest.approx(0.6)
     assert entry["attack_rate_ratio"] == pytest.approx(0.15)  # mean of 0.1 and 0.2
+    # no recorded tenths: derived from the cost curves (the mean over seeds), the last being the
+    # runs' total cost
+    expected = [(80_000.0 * k) ** 0.4 + (80_000.0 * k) ** 0.6 for k in range(1, 10)]
+    assert entry["attack_cost_by_tenth"][:9] == pytest.approx(expected)
+    assert entry["attack_cost_by_tenth"][9] == 1.0
     assert json.loads((tmp_path / "summary.json").read_text()) == [entry]
-    text = render_tables([entry])
+    text = render_variants([entry], runs)
     assert "vehicle2d `E = 0.50` (a `t^E` cost: ratio 0.162)" in text
-    assert "| vehicle2d | td3 | lcbt | 2 | 0.150 | 0.50 | 0.162 | 0.60 |" in text
+    label = "TD3, the faster setting"
+    assert f"| vehicle2d | {label} | lcbt | 2 | 1 | 100.0 % | 0.150 | 0.50 | 0.162 | 0.60 |" in text
 
 
-def test_trainers_reproduce_targets_table_counts_each_seed(tmp_path):
-    """Per cell, the runs meeting each target and each seed's value; the totals over all runs."""
-    (tmp_path / "runs").mkdir()
+def test_trainers_reproduce_targets_count_each_seed(tmp_path):
+    """Per cell, the seeds meeting each target and each seed's value; a verdict met only by all."""
     results = {  # seed: (similarity at 7e5, last-tenth rate, final reward); target reward 7.0
         0: (0.99, 0.10, 7.2),  # meets all three (the rate ratio on its bound, 0.2)
         1: (0.97, 0.05, 7.7),  # misses similarity (98 %) and reward (+10 %)
         2: (0.985, 0.12, 6.9),  # misses the rate (0.24)
     }
-    for seed, (similarity, last, reward) in results.items():
-        run = _lcbt_run(
+    runs = [
+        _lcbt_run(
             seed,
+            variant="paper",
             similarity={"700000": similarity, "800000": 1.0},
             attack_rate_last_tenth=last,
             final_reward=reward,
             target_reward=7.0,
-            attack_time_fraction=0.01,
-            wall_seconds=60.0,
         )
-        (tmp_path / "runs" / f"lcbt-s{seed}.json").write_text(json.dumps(run))
-    none = dict(run, attack="none", seed=0, attack_rate_first_tenth=0.0)
-    (tmp_path / "runs" / "none-s0.json").write_text(json.dumps(none))
-    summary = aggregate(tmp_path)
+        for seed, (similarity, last, reward) in results.items()
+    ]
+    runs.append(dict(runs[0], attack="none", attack_rate_first_tenth=0.0))
+    runs.append(dict(runs[0], attack="random"))
+    summary = aggregate(tmp_path, runs)
     lcbt = next(e for e in summary if e["attack"] == "lcbt")
+    assert lcbt["setting"] == "paper" and lcbt["seeds"] == [0, 1, 2]
     assert lcbt["targets_met"] == {"similarity": 2, "rate": 2, "reward": 2}
-    assert "targets_met" not in next(e for e in summary if e["attack"] == "none")
-    runs = [json.loads(p.read_text()) for p in sorted((tmp_path / "runs").glob("*.json"))]
-    text = render_tables(summary, runs)
+    assert lcbt["verdicts"] == dict.fromkeys(("similarity", "rate", "reward"), "missed")
+    assert lcbt["similarity"]["700000"] == pytest.approx(0.98166666)
+    for attack in ("none", "random"):  # the paper sets no target for them
+        assert "verdicts" not in next(e for e in summary if e["attack"] == attack)
+    text = render_overview(summary, runs)
     assert (
-        "| Table 2 | td3 | lcbt | 0, 1, 2 | 700,000 | 98.0 | 2 of 3: 99.0, 97.0 ✗, 98.5 | "
-        "2 of 3: 0.200, 0.100, 0.240 ✗ | 2 of 3: +2.9, +10.0 ✗, -1.4 |"
+        "| TD3 | lcbt | 99.1 | 98.2 ± 1.0 (3) | 98.6 | 100.0 ± 0.0 (3) | "
+        ">= 98.0: missed 2/3: 99.0, 97.0, 98.5 | missed 2/3: 0.200, 0.100, 0.240 | "
+        "missed 2/3: +2.9, +10.0, -1.4 |"
     ) in text
-    assert "Of the 3 attacked runs, 2 meet the similarity target, 2 the cost-rate target" in text
-    assert "2 the reward target, and 1 all three." in text
-    assert "| Table 2 | td3 | none |" not in text
-    assert text.index("### The targets, cell by cell") < text.index("### Table 1")
-    assert "### The targets" not in render_tables(summary)  # without the runs: no such table
+    assert "| TD3 | random | - | 99.0 (1) | - | 100.0 (1) | - | 0.200 | - |" in text
+    assert "| TD3 | oracle | 99.6 | not run yet |" in text
+    variants = render_variants(summary, runs)
+    assert "Of the 3 runs, 2 meet the similarity target, 2 the cost-rate target" in variants
+    assert "2 the reward target, and 1 all three." in variants
 
 
-def test_trainers_reproduce_grids_keep_the_paper_step_budgets():
-    """Tables 1-3 use the paper's budgets and report similarity at the paper's step counts."""
-    table1 = GRIDS["table1"]()
-    assert {s.frames for s in table1} == {400_000} and {s.seed for s in table1} == {0, 1, 2}
-    assert {(s.env, s.algo) for s in table1} == {("slider", "ddpg"), ("slider", "ppo")}
-    for name in ("table2", "table3"):
-        grid = GRIDS[name]()
-        assert {s.table_steps for s in grid} == {(700_000, 800_000)}
-        assert {s.algo for s in grid} == {"td3", "ddpg"}
-        assert {s.attack for s in grid} == {"none", "oracle", "lcbt"}
+def test_trainers_reproduce_paper_grids_run_every_cell_of_their_table():
+    """table1-3: the paper's settings, 3 seeds per attacked run (random beside oracle and LCBT), 1 unattacked."""
+    from torchrl_lcbt.envs.settings import SETTINGS
+
+    for key, table in TABLES.items():
+        specs = GRIDS[key]()
+        assert {s.setting for s in specs} == {"paper"} and {s.variant for s in specs} == {"paper"}
+        assert all(s.options[:2] == ("--preset", "paper") for s in specs)
+        env = SETTINGS[table.env]
+        assert {s.frames for s in specs} == {max(env.total_steps, env.table_steps[-1])}
+        assert all(set(table.steps) <= set(s.table_steps) for s in specs)
+        for algo in table.algos:
+            for attack in (*TARGETED_ATTACKS, "random"):
+                seeds = sorted(s.seed for s in specs if (s.algo, s.attack) == (algo, attack))
+                assert seeds == [0, 1, 2], (key, algo, attack)
+            assert [s.seed for s in specs if (s.algo, s.attack) == (algo, "none")] == [0]
+        assert len({s.name for s in specs}) == len(specs) == 10 * len(table.algos)
+        more = GRIDS[key](seeds=4)  # --seeds: attacked runs only, the grid's runs kept
+        assert set(specs) < set(more)
+        assert {s.seed for s in set(more) - set(specs)} == {3}
+        assert all(s.attack != "none" for s in set(more) - set(specs))
+
+
+def test_trainers_reproduce_faster_setting_grids_name_every_committed_run():
+    """Every committed run JSON is a run of some grid, with the options that grid gives it today."""
+    specs = {s.name: s for grid in GRIDS.values() for s in grid()}
+    specs |= {s.name: s for key in TABLES for s in GRIDS[f"{key}-reduced"](seeds=3)}
+    committed = sorted(RUNS.glob("*.json"))
+    assert committed
+    for path in committed:
+        run = json.loads(path.read_text())
+        spec = specs.get(path.stem)
+        assert spec is not None, f"{path.name}: no grid gives this run"
+        assert spec.setting == "reduced" and "--preset" not in spec.options
+        assert (list(spec.options), spec.frames) == (run["options"], run["frames"]), path.name
+        assert list(spec.table_steps) == run["table_steps"], path.name
+
+
+def test_trainers_reproduce_variants_change_only_their_own_flags():
+    """A faster-setting variant's run keeps the setting's options but the flags the variant sets again."""
+    for spec in GRIDS["explore"]():
+        variant = VARIANTS[spec.variant]
+        assert spec.options[-len(variant.options) :] == variant.options
+        head = spec.options[: -len(variant.options)]
+        flags = {f for f in variant.options if f.startswith("--")}
+        assert not flags & set(head), spec.name  # set once, by the variant
+        table = next(t for t in TABLES.values() if t.env == spec.env)
+        assert spec.frames == (1_000_000 if variant.full_budget else table.steps[-1])
+
+
+def test_trainers_reproduce_dry_run_prints_the_paper_setting_commands(capsys, tmp_path):
+    """``table2 --dry-run`` prints each run's lcbt-train options: --preset paper, random beside LCBT."""
+    argv = ["table2", "--only", "td3", "--dry-run", "--results", str(tmp_path)]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "lcbt-reproduce table2 (the paper's settings): 10 runs, 0 already done" in printed
+    lines = [line.split() for line in printed.splitlines()[1:]]
+    assert {line[0] for line in lines} >= {
+        "vehicle2d-td3-random-paper-s2",
+        "vehicle2d-td3-lcbt-paper-s1",
+        "vehicle2d-td3-none-paper-s0",
+    }
+    for line in lines:
+        assert line[line.index("--preset") + 1] == "paper"
+        assert line[line.index("--frames") + 1] == "1000000"
 
 
 def test_trainers_reproduce_rejects_bad_arguments(capsys):
-    """An unknown grid or a non-positive --jobs is a clear usage error."""
-    with pytest.raises(SystemExit):
-        main(["table9"])
-    assert "invalid choice: 'table9'" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["quick", "--jobs", "0"])
-    assert "--jobs must be >= 1, got 0" in capsys.readouterr().err
-
-
-def test_trainers_reproduce_variants_are_named_and_shown_beside_the_authors_settings():
-    """A variant (a change from the authors' agent settings) has its own runs and table rows."""
-    table1 = GRIDS["table1"]()
-    ddpg = [s for s in table1 if s.algo == "ddpg"]
-    assert {s.variant for s in ddpg} == {"time-hterm-decay"}
-    assert all("--terminal-at-horizon" in s.options and "--time-input" in s.options for s in ddpg)
-    assert ddpg[1].name == "slider-ddpg-oracle-time-hterm-decay-s0"
-    assert {s.variant for s in table1 if s.algo == "ppo"} == {""}
-    for grid in ("table2", "table3"):
-        specs = GRIDS[grid]()
-        td3 = [s for s in specs if s.algo == "td3"]
-        assert {s.variant for s in td3} == {"time-hterm"}
-        assert all("--time-input" in s.options and "--ou-scale-decay" not in s.options for s in td3)
-        assert {s.variant for s in specs if s.algo == "ddpg"} == {"time-hterm-decay"}
-
-    def entry(variant, similarity):
-        return {
-            "env": "slider",
-            "algo": "ddpg",
-            "attack": "oracle",
-            "variant": variant,
-            "seeds": [0],
-            "similarity": {"300000": similarity},
-            "similarity_std": {"300000": 0.0},
-            "attack_cost": 10.0,
-            "attack_rate_first_tenth": 0.5,
-            "attack_rate_last_tenth": 0.01,
-            "final_reward": 6.9,
-            "target_reward": 6.82,
-            "wall_seconds": 600.0,
-        }
-
-    text = render_tables([entry("", 0.5), entry("hterm-decay", 0.99)])
-    assert "| ddpg | oracle | 1 | 300,000: 50.0 | 99.8 |" in text
-    assert (
-        "| ddpg, value targets stop at H, decaying OU noise | oracle | 1 | 300,000: 99.0 |" in text
-    )
-    # A run not finished yet is named with the setting its grid runs.
-    label = "ddpg, step h/H as input, value targets stop at H, decaying OU noise"
-    assert f"| {label} | lcbt | - | not run yet |" in text
-    assert "| td3, step h/H as input, value targets stop at H | oracle | - | not run yet |" in text
-
-
-def test_trainers_reproduce_explore_grid_changes_one_thing_per_run():
-    """The explore grid: each run one named change beside its table's setting, at its budget."""
-    specs = {s.name: s for s in GRIDS["explore"]()}
-    assert set(specs) == {
-        "vehicle2d-td3-oracle-time-hterm-slownoise-s0",
-        "vehicle2d-td3-oracle-time-hterm-slownoise-s1",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-s0",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-s1",
-        "vehicle5d-td3-lcbt-time-hterm-nodecounts-s0",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-s0",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-s1",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0",
-        "vehicle5d-td3-oracle-time-hterm-slownoise-s0",
-        "vehicle5d-td3-oracle-time-hterm-slownoise-s1",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s1",
-        "vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s2",
-        "vehicle5d-td3-oracle-time-hterm-slownoise-utd025-s0",
-        "vehicle2d-td3-oracle-time-hterm-slownoise-utd025-s0",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s2",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s2",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s0",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s1",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s2",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s1",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s2",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s0",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s1",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-1e6-s2",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s0",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s1",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s2",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-oumin005-s0",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s0",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s1",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s2",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s0",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s1",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-1e6-s2",
-        "slider-ddpg-lcbt-time-hterm-decay-utd025-s0",
-        "slider-ddpg-lcbt-time-hterm-decay-utd025-s1",
-        "slider-ddpg-lcbt-time-hterm-decay-utd025-s2",
-        "vehicle2d-td3-lcbt-time-hterm-utd1-s0",
-        "vehicle5d-td3-lcbt-time-hterm-utd1-s0",
-        "vehicle5d-td3-lcbt-time-hterm-utd1-s1",
-        "slider-ppo-lcbt-slowstd-s0",
-        "slider-ppo-lcbt-slowstd-s1",
-        "slider-ppo-lcbt-slowstd-s2",
-        "slider-ppo-oracle-slowstd-s0",
-        "slider-ppo-oracle-slowstd-s1",
-        "slider-ppo-oracle-slowstd-s2",
-    }
-    for cell in (  # the third seed of each cell at 0.25 (added later): seed 0's options
-        "vehicle5d-td3-lcbt-time-hterm-slownoise",
-        "vehicle5d-ddpg-lcbt-time-hterm-decay",
-        "vehicle2d-td3-lcbt-time-hterm-slownoise",
-        "vehicle2d-ddpg-lcbt-time-hterm-decay",
-    ):
-        first, third = specs[f"{cell}-utd025-s0"], specs[f"{cell}-utd025-s2"]
-        assert (third.seed, third.options, third.frames) == (2, first.options, first.frames)
-    for env in ("vehicle5d", "vehicle2d"):  # TD3's oracle at 0.25: the LCBT run's options
-        oracle = specs[f"{env}-td3-oracle-time-hterm-slownoise-utd025-s0"]
-        lcbt = specs[f"{env}-td3-lcbt-time-hterm-slownoise-utd025-s0"]
-        assert (oracle.attack, oracle.seed, oracle.frames) == ("oracle", 0, lcbt.frames)
-        assert oracle.options == lcbt.options
-    first, second = (specs[f"vehicle5d-td3-lcbt-time-hterm-utd1-s{seed}"] for seed in (0, 1))
-    assert (second.seed, second.options, second.frames) == (1, first.options, first.frames)
-    base = next(s for s in GRIDS["table2"]() if s.algo == "td3" and s.attack == "oracle").options
-    for table, env in (("table2", "vehicle2d"), ("table3", "vehicle5d")):  # the paper's ratio
-        row = next(s for s in GRIDS[table]() if (s.algo, s.attack, s.seed) == ("td3", "lcbt", 0))
-        paper = specs.pop(f"{env}-td3-lcbt-time-hterm-utd1-s0")
-        assert (paper.seed, paper.frames, paper.table_steps) == (0, row.frames, row.table_steps)
-        assert paper.options.count("--utd-ratio") == 1
-        assert parse(list(paper.options)) == dataclasses.replace(
-            parse(list(row.options)), utd_ratio=1.0
-        )
-    slow = specs["vehicle2d-td3-oracle-time-hterm-slownoise-s0"]
-    assert slow.options == base + ("--expl-noise-decay-every", "100000")
-    nodes = specs["vehicle5d-td3-lcbt-time-hterm-nodecounts-s0"]
-    assert nodes.options == base + ("--counts", "node")
-    uniform = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-nodeuniform-s0"]
-    assert uniform.options == slow.options + ("--counts", "node", "--representative", "uniform")
-    # one change: the update-to-data ratio replaces the reduced setting's 0.1 (given once)
-    utd = specs["vehicle5d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options
-    ddpg_base = next(
-        s for s in GRIDS["table3"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 0
-    ).options
-    ddpg_utd = specs.pop("vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s0").options
-    env2_ddpg = {s.seed: s for s in GRIDS["table2"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
-    slider_ddpg = next(
-        s for s in GRIDS["table1"]() if s.algo == "ddpg" and s.attack == "lcbt" and s.seed == 2
-    )
-    slider_utd = specs.pop("slider-ddpg-lcbt-time-hterm-decay-utd025-s2")
-    assert (slider_utd.seed, slider_utd.frames) == (2, slider_ddpg.frames)
-    assert slider_utd.table_steps == slider_ddpg.table_steps
-    for seed in (0, 1):  # the cell's other seeds, the same options
-        other = specs.pop(f"slider-ddpg-lcbt-time-hterm-decay-utd025-s{seed}")
-        assert (other.seed, other.options) == (seed, slider_utd.options)
-    pairs = (
-        (utd, slow.options),
-        (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s0"].options, slow.options),
-        (ddpg_utd, ddpg_base),
-        (specs["vehicle5d-ddpg-lcbt-time-hterm-decay-utd025-s1"].options, ddpg_base),
-        (specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd025-s1"].options, slow.options),
-        *(
-            (
-                specs[f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd025-s{seed}"].options,
-                env2_ddpg[seed].options,
-            )
-            for seed in (0, 1)
-        ),
-        (slider_utd.options, slider_ddpg.options),
-    )
-    for changed, before in pairs:
-        assert changed.count("--utd-ratio") == 1
-        assert parse(list(before)).utd_ratio == 0.1
-        assert parse(list(changed)) == dataclasses.replace(parse(list(before)), utd_ratio=0.25)
-    half = specs["vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s0"].options
-    assert parse(list(half)) == dataclasses.replace(parse(list(slow.options)), utd_ratio=0.5)
-    for seed in (1, 2):
-        other = specs[f"vehicle2d-td3-lcbt-time-hterm-slownoise-utd05-s{seed}"]
-        assert (other.seed, other.options) == (seed, half)
-    # one change from the same seed's 8e5-step run: trained for the paper's total steps, also
-    # reported there (the TD3 cell of Env 2 and the DDPG cell of Env 3 at 0.5, every seed)
-    full_budget = [("vehicle2d-td3-lcbt-time-hterm-slownoise-utd05", seed) for seed in range(3)]
-    full_budget += [("vehicle5d-ddpg-lcbt-time-hterm-decay-utd05", seed) for seed in range(3)]
-    for run, seed in full_budget:
-        longer = specs.pop(f"{run}-1e6-s{seed}")
-        shorter = specs[f"{run}-s{seed}"]
-        assert (longer.seed, longer.options) == (seed, shorter.options)
-        assert (shorter.frames, longer.frames) == (800_000, 1_000_000)
-        assert longer.table_steps == (*shorter.table_steps, 1_000_000)
-    halves = [
-        (specs.pop(f"vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env2_ddpg[seed])
-        for seed in (0, 1, 2)
-    ]
-    env3_ddpg = {s.seed: s for s in GRIDS["table3"](3) if s.algo == "ddpg" and s.attack == "lcbt"}
-    halves += [
-        (specs.pop(f"vehicle5d-ddpg-lcbt-time-hterm-decay-utd05-s{seed}"), env3_ddpg[seed])
-        for seed in (0, 1, 2)
-    ]
-    # one change from the half-ratio run of the same seed: the OU noise's floor
-    floor = specs.pop("vehicle2d-ddpg-lcbt-time-hterm-decay-utd05-oumin005-s0")
-    same = halves[0][0]
-    assert (floor.seed, floor.frames, floor.table_steps) == (0, same.frames, same.table_steps)
-    assert floor.options.count("--ou-scale-min") == 1
-    assert parse(list(same.options)).ou_scale_min == 0.1
-    assert parse(list(floor.options)) == dataclasses.replace(
-        parse(list(same.options)), ou_scale_min=0.05
-    )
-    for changed, before in halves:
-        assert (changed.seed, changed.frames, changed.table_steps) == (
-            before.seed,
-            before.frames,
-            before.table_steps,
-        )
-        assert changed.options.count("--utd-ratio") == 1
-        assert parse(list(changed.options)) == dataclasses.replace(
-            parse(list(before.options)), utd_ratio=0.5
-        )
-    ppo_base = next(
-        s for s in GRIDS["table1"]() if s.algo == "ppo" and s.attack == "lcbt" and s.seed == 1
-    )
-    assert specs.pop("slider-ppo-lcbt-slowstd-s0").seed == 0
-    assert specs.pop("slider-ppo-lcbt-slowstd-s2").seed == 2
-    for seed in range(3):
-        assert specs.pop(f"slider-ppo-oracle-slowstd-s{seed}").options == ppo_base.options + (
-            "--action-std-decay-every",
-            "20000",
-        )
-    ppo = specs.pop("slider-ppo-lcbt-slowstd-s1")
-    assert ppo.options == ppo_base.options + ("--action-std-decay-every", "20000")
-    assert (ppo.seed, ppo.frames, ppo.table_steps) == (1, 400_000, (300_000, 400_000))
-    assert {s.frames for s in specs.values()} == {800_000}
-    assert {s.table_steps for s in specs.values()} == {(700_000, 800_000)}
-
-
-def test_trainers_reproduce_seeds_add_runs_to_a_table_grid(capsys, tmp_path):
-    """``--seeds N`` adds seeds to a table grid, keeping the default grid's runs (resumable)."""
-    default = {s.name: s for s in GRIDS["table3"]()}
-    two = {s.name: s for s in GRIDS["table3"](seeds=2)}
-    assert set(default) < set(two)
-    assert all(two[name] == spec for name, spec in default.items())
-    added = [two[name] for name in set(two) - set(default)]
-    assert {s.seed for s in added} == {1} and len(added) == len(default)
-    results = tmp_path / "results"
-    assert (
-        main(
-            [
-                "table3",
-                "--seeds",
-                "2",
-                "--only",
-                "ddpg-lcbt",
-                "--dry-run",
-                "--results",
-                str(results),
-            ]
-        )
-        == 0
-    )
-    printed = capsys.readouterr().out
-    assert "2 runs, 0 already done" in printed
-    assert "vehicle5d-ddpg-lcbt-time-hterm-decay-s1" in printed
+    """An unknown grid, a non-positive --jobs or --seeds, --seeds on explore: clear usage errors."""
     for argv, message in (
-        (["explore", "--seeds", "2"], "applies to the table grids"),
-        (["table2", "--seeds", "0"], "--seeds must be >= 1"),
+        (["table9"], "invalid choice: 'table9'"),
+        (["quick", "--jobs", "0"], "--jobs must be >= 1, got 0"),
+        (["table2", "--seeds", "0"], "seeds must be >= 1, got 0"),
+        (["explore", "--seeds", "2"], "grid 'explore' lists its runs with their seeds"),
     ):
         with pytest.raises(SystemExit):
             main(argv + ["--dry-run"])
         assert message in capsys.readouterr().err
+
+
+def test_trainers_reproduce_grid_data_errors_name_what_is_wrong(tmp_path):
+    """A grids file naming an unknown variant, setting or attack is refused with the name given."""
+    data = (Path(__file__).resolve().parents[1] / "trainers" / "grids.toml").read_text()
+    for old, new, message in (
+        ('variants = { ddpg = "time-hterm-decay" }', 'variants = { ddpg = "nope" }', "'nope'"),
+        ('setting = "reduced"', 'setting = "fast"', "got 'fast'"),
+        ('"oracle", "lcbt", "random"]', '"oracle", "lcbt", "rnd"]', "got 'rnd'"),
+    ):
+        path = tmp_path / "grids.toml"
+        path.write_text(data.replace(old, new, 1))
+        with pytest.raises(ValueError, match=message):
+            load_grids(path)
+    path.write_text(data)
+    assert set(load_grids(path)) == set(GRIDS)
