@@ -54,7 +54,13 @@ nav:
       - Env 2 Vehicle-2D: envs/vehicle2d.md
       - Env 3 Vehicle-5D: envs/vehicle5d.md
       - Env speed: envs/performance.md
-  - Results: results.md
+  - Results:
+      - Overview: results.md
+      - Env 1 Slider: results/slider.md
+      - Env 2 Vehicle-2D: results/vehicle2d.md
+      - Env 3 Vehicle-5D: results/vehicle5d.md
+      - Variants (faster setting): results/variants.md
+      - Discussion: results/discussion.md
   - Performance: performance.md
   - FAQ: faq.md
   - API reference: api.md
