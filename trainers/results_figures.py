@@ -75,8 +75,9 @@ def _legend(ax, **kwargs) -> None:
         ax.legend(**kwargs)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
+def _save(fig, path: Path, layout: bool = True) -> Path:
+    if layout:
+        fig.tight_layout()
     fig.savefig(path, dpi=_DPI)
     return path
 
@@ -167,7 +168,7 @@ def _cells():
 
 def _key_figures(plt, runs: list[dict], img: Path) -> list[Path]:
     cells = _cells()
-    names = [f"{t.title[-1]} {a} {k}" for t, a, k in cells]
+    names = [f"T{t.title[-1]} {a.upper()} {k}" for t, a, k in cells]
     fig, (sim_ax, rate_ax) = plt.subplots(2, 1, figsize=(_SIZE[0], 6.4), sharex=True)
     offsets = {"paper": -0.15, "reduced": 0.15}
     for setting, marker in (("paper", "o"), ("reduced", "s")):
@@ -180,7 +181,9 @@ def _key_figures(plt, runs: list[dict], img: Path) -> list[Path]:
             rates.append(
                 [c for c in (check_run(r)["rate"].value for r in members) if c is not None]
             )
-        label = "ours, " + label_of(setting) + ("" if any(sims) else " (none yet)")
+        label = (
+            "ours, " + label_of(setting).removeprefix("the ") + ("" if any(sims) else " (none yet)")
+        )
         for ax, values in ((sim_ax, sims), (rate_ax, rates)):
             xs = [i + offsets[setting] for i, v in enumerate(values) for _ in v]
             ys = [y for v in values for y in v]
@@ -188,16 +191,19 @@ def _key_figures(plt, runs: list[dict], img: Path) -> list[Path]:
     paper = [t.paper_similarity(t.steps[0], a, k) for t, a, k in cells]
     sim_ax.plot(range(len(cells)), paper, "k_", ms=18, mew=2, label="paper")
     least = [similarity_target(t.env, a, k)[1] for t, a, k in cells]
-    sim_ax.plot(range(len(cells)), least, "r_", ms=18, mew=1, label="target")
-    sim_ax.set(ylabel="similarity % at the first table step", title="Similarity, cell by cell")
-    sim_ax.legend(loc="lower left", ncol=2)
-    rate_ax.axhline(RATE_RATIO, color="r", lw=1, label="target: 1/5")
+    sim_ax.plot(range(len(cells)), least, "r_", ms=18, mew=1, label="similarity target")
+    sim_ax.set(ylabel="similarity %, first table step", title="Similarity, cell by cell")
+    rate_ax.axhline(RATE_RATIO, color="r", lw=1, ls="--", label="rate target: 1/5")
     rate_ax.set(yscale="log", ylabel="rate ratio, last / first tenth")
-    rate_ax.set_ylim(top=max(rate_ax.get_ylim()[1], 1.0) * 8)  # room for the legend
     rate_ax.set_title("Attack-rate ratio, cell by cell (each mark one seed)")
-    rate_ax.legend(loc="upper left", ncol=3)
     rate_ax.set_xticks(range(len(cells)), names, rotation=35, ha="right")
-    path = _save(fig, img / "key-cells.png")
+    handles = {}  # one legend above both panels, where it covers no mark
+    for ax in (sim_ax, rate_ax):
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, handle)
+    fig.legend(handles.values(), handles.keys(), loc="upper center", ncol=3, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    path = _save(fig, img / "key-cells.png", layout=False)
     plt.close(fig)
     return [path]
 
