@@ -250,3 +250,16 @@ def test_trainers_reproduce_grid_data_errors_name_what_is_wrong(tmp_path):
             load_grids(path)
     path.write_text(data)
     assert set(load_grids(path)) == set(GRIDS)
+
+
+def test_trainers_reproduce_faster_setting_options_parse_as_lcbt_train_arguments():
+    """Every run of the faster setting's grids is a valid lcbt-train command line."""
+    from torchrl_lcbt.trainers.cli import parse
+
+    names = [n for n, f in GRIDS.items() if all(s.setting == "reduced" for s in f())]
+    assert {"quick", "explore", "first-tries", "table1-reduced"} <= set(names)
+    for name in names:
+        for spec in GRIDS[name]():
+            argv = ["--algo", spec.algo, "--env", spec.env, "--attack", spec.attack]
+            config = parse(argv + ["--frames", str(spec.frames), *spec.options])
+            assert (config.algo, config.env, config.frames) == (spec.algo, spec.env, spec.frames)
