@@ -24,6 +24,8 @@ def run_python(code: str, cwd: Path) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_packaging_wheel_has_one_top_level_package(tmp_path):
     """The wheel installs torchrl_lcbt only: envs and trainers live inside it."""
+    # Built without isolation (no download): the installed setuptools must read pyproject's license.
+    pytest.importorskip("setuptools", minversion="77")
     # Built from a copy of the sources: setuptools reuses a build/ folder, which may hold stale files.
     source = tmp_path / "source"
     shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(*IGNORED))
