@@ -13,6 +13,7 @@ they ignore it (the paper's worst actions are stationary).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
@@ -20,6 +21,7 @@ from torch import nn
 from torchrl_lcbt.envs.slider import SLIDER_TARGET_BOUND
 from torchrl_lcbt.envs.vehicle import VEHICLE_CENTER, VEHICLE_TARGET_RADIUS
 
+from torchrl_lcbt.algorithm.engine import numba_available
 from torchrl_lcbt.attacks.target import _SCALARS
 
 __all__ = [
@@ -147,6 +149,12 @@ class VehicleTargetPolicy(nn.Module):
         self.radius = float(radius)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        if _compiled_rows(observation):
+            return self._forward_compiled(observation)
+        return self._forward_torch(observation)
+
+    def _forward_torch(self, observation: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` in torch calls (any device and dtype)."""
         offset = observation.double() - self.center
         # sign(v) max(|v| - 1, 0), as v - clamp(v, -1, 1): the same values but the sign of zeros
         # (which nothing below sees: greedy_move and the norm are equal), in two operations.
@@ -183,6 +191,53 @@ class VehicleTargetPolicy(nn.Module):
 
         action = torch.where(far, greedy_move, torch.where(outside, land_on_sphere, leave_ball))
         return action.clamp(-1.0, 1.0).to(observation.dtype)
+
+    def _forward_compiled(self, observation: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` on CPU float32/float64 states: the elementwise arithmetic compiled
+        (:mod:`torchrl_lcbt.envs.kernels`), the norms, sums and square root the same torch calls
+        on the same values, so the same actions bit for bit (tested)."""
+        from torchrl_lcbt.envs import kernels
+
+        rows = observation.reshape(-1, observation.shape[-1])
+        parts = np.empty((3, *rows.shape), dtype=np.float64)  # offset, greedy offset, greedy move
+        kernels.greedy(rows.numpy(), self.center, parts)
+        stacked = torch.from_numpy(parts)
+        # Both norms in one call: (distance, greedy distance) per row.
+        distance, greedy_distance = torch.linalg.vector_norm(stacked[:2], dim=-1).numpy()
+        if kernels.count_near(greedy_distance, self.radius):
+            # (v . w, w . w) per row, w the greedy move; then the crossing's discriminant.
+            half_b, move_sq = (stacked[0::2] * stacked[2]).sum(-1).numpy()
+            square = np.empty_like(distance)
+            kernels.discriminant(greedy_distance, distance, move_sq, half_b, self.radius, square)
+            root = torch.from_numpy(square).sqrt().numpy()
+        else:  # every row takes the greedy move: the other inputs are not read
+            half_b = move_sq = root = greedy_distance
+        out = np.empty(rows.shape, dtype=rows.numpy().dtype)
+        kernels.action(
+            parts,
+            greedy_distance,
+            distance,
+            move_sq,
+            half_b,
+            root,
+            self.radius,
+            rows.shape[-1] ** -0.5,
+            out,
+        )
+        return torch.from_numpy(out).reshape(observation.shape)
+
+
+def _compiled_rows(observation: torch.Tensor) -> bool:
+    """Whether the Vehicle policy's compiled path takes these states (CPU float32 or float64
+    rows, no autograd, numba installed)."""
+    return (
+        observation.device.type == "cpu"
+        and observation.dtype in (torch.float32, torch.float64)
+        and observation.ndim >= 1
+        and observation.shape[-1] > 0
+        and not observation.requires_grad
+        and numba_available()
+    )
 
 
 class SliderWorstAction(nn.Module):

@@ -1,5 +1,7 @@
 """Tests of torchrl_lcbt.envs.targets: the analytic target policies and the oracle's worst actions."""
 
+import math
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -210,3 +212,37 @@ def test_envs_vehicle_target_shortcuts_keep_every_value(dim, dtype):
         assert torch.equal(policy(batch), _vehicle_target_reference(batch))
         for row in batch[:64]:  # one state at a time: every branch alone
             assert torch.equal(policy(row[None]), _vehicle_target_reference(row[None]))
+
+
+@pytest.mark.parametrize("dim", [1, 2, 5])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_envs_vehicle_target_compiled_path_equals_torch_bit_for_bit(dim, dtype):
+    """The compiled CPU path of VehicleTargetPolicy gives the torch path's actions bit for bit.
+
+    Batch sizes from one state to thousands, states far from, near, on and inside the ball, and
+    special values (the centre, +-1 from it, infinities, NaN), batched in more than one dimension.
+    """
+    pytest.importorskip("numba")
+    generator = torch.Generator().manual_seed(100 + dim)
+    policy = VehicleTargetPolicy()
+    special = torch.tensor(
+        [4.0, 3.0, 5.0, 4.5, 3.5, 0.0, 8.0, 4.0 + 2**-0.5, 4.0 - 2**-0.5, 1e300, -math.inf]
+    )
+    for size in (1, 3, 64, 257, 4096):
+        for scale in (8.0, 1.8, 0.4):
+            states = 4 + (torch.rand(size, dim, generator=generator, dtype=torch.float64) - 0.5) * (
+                2 * scale
+            )
+            states = states.to(dtype)
+            assert torch.equal(policy._forward_compiled(states), policy._forward_torch(states))
+    mixed = special[torch.randint(len(special), (300, dim), generator=generator)].to(dtype)
+    mixed[::37, 0] = math.nan
+    expected = policy._forward_torch(mixed)
+    result = policy._forward_compiled(mixed)
+    assert result.dtype == expected.dtype and result.shape == expected.shape
+    assert torch.equal(result.isnan(), expected.isnan())
+    assert torch.equal(result.nan_to_num(), expected.nan_to_num())
+    batched = mixed[:240].reshape(4, 60, dim)
+    assert torch.equal(
+        policy(batched).nan_to_num(), expected[:240].reshape(4, 60, dim).nan_to_num()
+    )

@@ -225,6 +225,10 @@ class ActionAttack(Transform):
     def _init_buffers(self, numel: int) -> None:
         """Allocates per-environment buffers for ``numel`` environments."""
 
+    def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
+        """Whether a batch step on these (flat) tensors takes a subclass's fused path."""
+        return False
+
     def _in_warmup(self) -> bool:
         # docs/algorithm.md, "Warm-up": no attack while k <= K_warm, k being the 1-based index of the running episode.
         return self.completed_episodes < self.warmup_episodes
@@ -244,6 +248,8 @@ class ActionAttack(Transform):
         partial = tensordict.get("_step", None)
         if numel == 1 and partial is None:
             return self._inv_one(tensordict, action, flat_obs, flat_action, start)
+        if partial is None and self._fused_ok(flat_obs, flat_action):
+            return self._inv_fused(tensordict, action, flat_obs, flat_action, start)
         no_nan(f"action ({self.action_key!r})", flat_action)
         no_nan(f"observation ({self.observation_key!r})", flat_obs)
         # Every env steps unless a partial step says otherwise; the all-True mask is shared (read
@@ -401,6 +407,10 @@ class ActionAttack(Transform):
         else:
             for field, value in values.items():
                 existing.set(field, value)
+        if record.get("fused"):  # the rest of the fused batch step (FusedBatchStep)
+            run.episodes += self._step_fused(record, next_tensordict, numel)
+            run.attack_time += time.perf_counter() - start
+            return next_tensordict
         if one is not None:
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)

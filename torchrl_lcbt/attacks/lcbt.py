@@ -10,6 +10,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.attacks.fused import FusedBatchStep
 from torchrl_lcbt.attacks.partition import GridPartition
 from torchrl_lcbt.attacks.target import TargetActionSet
 
@@ -18,7 +19,7 @@ __all__ = ["LCBTAttack"]
 _UPDATE_MODES = ("auto", "external")
 
 
-class LCBTAttack(ActionAttack):
+class LCBTAttack(FusedBatchStep, ActionAttack):
     r"""Replaces actions outside the target set by the LCBT trees' worst-node representative.
 
     At step ``t`` of an episode in state ``s`` with agent action ``a``: if the episode is a warm-up
@@ -185,6 +186,7 @@ class LCBTAttack(ActionAttack):
         }
         self._buffer_rows = torch.arange(numel) * horizon
         self._set_views()
+        self._fused_scratch(numel)
 
     def _set_views(self) -> None:
         self._buffer_views = tuple(self._buffer[key].numpy() for key in _BUFFER_KEYS)

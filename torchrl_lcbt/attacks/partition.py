@@ -106,19 +106,7 @@ class GridPartition:
         CPU float32/float64 observations go through numpy, whose elementwise subtraction, division
         and floor are the same IEEE operations as torch's, at a fraction of the per-call cost.
         """
-        key = (obs.device, obs.dtype)
-        constants = self._constants.get(key)
-        if constants is None:
-            tensors = (
-                self.low.to(obs.device, obs.dtype),
-                self.width.to(obs.device, obs.dtype),
-                self.cells_per_dim.to(obs.device) - 1,
-                self._strides.to(obs.device),
-            )
-            numpy_path = obs.device.type == "cpu" and obs.dtype in (torch.float32, torch.float64)
-            arrays = tuple(t.numpy() for t in tensors) if numpy_path else None
-            constants = self._constants[key] = (*tensors, arrays)
-        low, width, last, strides, arrays = constants
+        low, width, last, strides, arrays = self._constants_for(obs.device, obs.dtype)
         if arrays is not None and not obs.requires_grad:
             low_np, width_np, last_np, strides_np = arrays
             coords = np.floor((obs.numpy() - low_np) / width_np).astype(np.int64)
@@ -127,6 +115,27 @@ class GridPartition:
         coords = torch.floor((obs - low) / width).long()
         coords = torch.minimum(coords.clamp_min(0), last)
         return (coords * strides).sum(-1)
+
+    def _constants_for(self, device: torch.device, dtype: torch.dtype) -> tuple:
+        """``(low, width, last, strides, arrays)`` for observations on ``device`` of ``dtype``.
+
+        ``low`` and ``width`` in ``dtype``, ``last`` (the last grid coordinate per dimension) and
+        ``strides`` as longs, all on ``device``; ``arrays`` the same four as numpy arrays for CPU
+        float32 and float64 observations (``None`` otherwise). Made once per device and dtype.
+        """
+        key = (device, dtype)
+        constants = self._constants.get(key)
+        if constants is None:
+            tensors = (
+                self.low.to(device, dtype),
+                self.width.to(device, dtype),
+                self.cells_per_dim.to(device) - 1,
+                self._strides.to(device),
+            )
+            numpy_path = device.type == "cpu" and dtype in (torch.float32, torch.float64)
+            arrays = tuple(t.numpy() for t in tensors) if numpy_path else None
+            constants = self._constants[key] = (*tensors, arrays)
+        return constants
 
     def _cell_one(self, row: list[float], dtype: torch.dtype) -> int | None:
         """The cell of one state given as Python numbers (of dtype ``dtype``), or ``None``.

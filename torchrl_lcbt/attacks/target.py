@@ -112,14 +112,27 @@ class TargetActionSet:
 
     def distance(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """``l(action, pi_dag(obs))`` for each state, shape ``action.shape[:-1]``."""
+        distance, target = self._distance_unchecked(obs, action)
+        no_nan("target action", target)
+        return distance
+
+    def _distance_unchecked(
+        self, obs: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(distance, target)`` as :meth:`distance` computes them, without its NaN check.
+
+        A NaN in the target makes its row's distance NaN (the difference and torch's norms
+        propagate it): a caller that screens the distances for NaN checks the target then.
+        """
         target = self.target(obs)
         if target.shape != action.shape:
             raise ValueError(
                 f"target policy returned actions of shape {tuple(target.shape)}, expected the "
                 f"action shape {tuple(action.shape)}"
             )
-        no_nan("target action", target)
-        return torch.linalg.vector_norm(action - target.to(action.dtype), ord=self.norm, dim=-1)
+        if target.dtype != action.dtype:
+            target = target.to(action.dtype)
+        return torch.linalg.vector_norm(action - target, ord=self.norm, dim=-1), target
 
     def _contains_one(
         self, obs: torch.Tensor, action: torch.Tensor, obs_row: list[float] | None = None
