@@ -346,6 +346,22 @@ def machine() -> str:
     )
 
 
+def commit() -> str:
+    """The checked-out commit, with ``-dirty`` when the working tree has changes."""
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+        return done.stdout.strip()
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def load() -> list[float]:
+    """The 1, 5 and 15 minute load averages (the machine is shared: other work shows here)."""
+    return [round(value, 2) for value in os.getloadavg()]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="under a minute; prints every ratio")
@@ -354,7 +370,13 @@ def main() -> None:
     torch.set_num_threads(1)
     quick = args.quick
     started = time.perf_counter()
-    results: dict = {"machine": machine(), "quick": quick, "attack_rate": ATTACK_RATE}
+    results: dict = {
+        "machine": machine(),
+        "commit": commit(),
+        "load_at_start": load(),
+        "quick": quick,
+        "attack_rate": ATTACK_RATE,
+    }
     results["engine"] = pair("env1")[0].engine  # ours: LCBT(engine="auto")
     log(f"ours: torchrl_lcbt.LCBT, engine {results['engine']!r}")
 
@@ -392,6 +414,8 @@ def main() -> None:
         results["ddpg"] = ddpg(400 if quick else 8_000, 100 if quick else 2_000)
 
     results["seconds"] = time.perf_counter() - started
+    results["load_at_end"] = load()
+    log(f"commit {results['commit']}, load {results['load_at_start']} -> {results['load_at_end']}")
     summary = headline(results)
     log("ratios and targets:")
     for key, value in summary.items():

@@ -117,6 +117,10 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "baseline in the same run, interleaved, and read as a ratio: the machine "
         f"({results['machine']}) is shared, so absolute timings move by tens of percent between runs.",
         "",
+        f"This run: commit `{results.get('commit', 'unknown')}`, load averages (1, 5, 15 min) "
+        f"{results.get('load_at_start')} at the start and {results.get('load_at_end')} at the end "
+        "(a load above 2 means other work shared the two cores).",
+        "",
         "**The baseline** (`benchmarks/baseline_lcbt.py`) is the straightforward implementation of the "
         "same rules: one Python object per node, dense per-cell lists `T[M]` and `Q_hat[M]` in every "
         "node, and at every attacked step the bounds `L` and `B` of the whole tree of that step "

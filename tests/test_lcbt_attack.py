@@ -1,6 +1,7 @@
 """LCBTAttack inside real TorchRL envs, batched envs, collectors and replay buffers."""
 
 import functools
+import math
 
 import pytest
 import torch
@@ -361,3 +362,71 @@ def test_lcbt_attack_fast_paths_match_a_reference_replay(lengths):
     assert (
         attack.attack_loss == attack.attack_cost == int(sum(r["attacked"].sum() for r in records))
     )
+
+
+def _run_records(env, steps, agent):
+    td, records = env.reset(), []
+    for _ in range(steps):
+        td = agent(td)
+        data, td = env.step_and_maybe_reset(td)
+        records.append(data["next", "attack"].clone())
+    return records
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(lengths=(6, 2)),
+        dict(lengths=(2, 3, 5, 4, 4, 1, 7, 9)),
+        dict(lengths=(3, 5, 4), warmup_episodes=4),
+        dict(lengths=(3, 5, 4), update="external"),
+        dict(lengths=(3, 5, 4, 6), seed=7),  # representative="uniform": the generator's draws
+    ],
+)
+def test_lcbt_attack_fused_batch_step_equals_the_general_path(options):
+    """The fused CPU batch step gives the general path's records, counters, buffers and trees."""
+    pytest.importorskip("numba")
+    runs = []
+    for fused in (True, False):
+        env = make_env(**options)
+        env.transform.fused = fused
+        calls = [0]
+        agent = functools.partial(_mixed_agent, calls=calls)
+        records = _run_records(env, 40, agent)
+        runs.append((env.transform, records))
+    (fused, fused_records), (general, general_records) = runs
+    sample = torch.zeros(len(options["lengths"]), 1)
+    assert fused._fused_ok(sample, sample) and not general._fused_ok(sample, sample)
+    for left, right in zip(fused_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert left[field].dtype == right[field].dtype, field
+            assert torch.equal(left[field], right[field]), field
+    assert fused.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
+    assert torch.equal(fused._step_count, general._step_count)
+    for key in fused._buffer:
+        assert torch.equal(fused._buffer[key], general._buffer[key]), key
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, fused.lcbt.state_dict()[key]), key
+
+
+def test_lcbt_attack_fused_batch_step_raises_the_general_errors():
+    """On a batch, NaN actions or states and steps past the horizon raise before anything changes."""
+    pytest.importorskip("numba")
+    env = make_env(lengths=(4, 5))
+    td = env.reset()
+    td["action"] = torch.tensor([[0.0], [float("nan")]])
+    with pytest.raises(ValueError, match="action \\('action'\\) contains NaN"):
+        env.step(td)
+    td["action"] = torch.zeros(2, 1)
+    td["observation"] = torch.tensor([[float("nan")], [0.5]])
+    with pytest.raises(ValueError, match="observation \\('observation'\\) contains NaN"):
+        env.step(td)
+    assert env.transform.attack_loss == 0 and env.transform._step_count.tolist() == [0, 0]
+    long = make_env(lengths=(25, 30))
+    with pytest.raises(ValueError, match="episode longer than horizon=10.*StepCounter"):
+        long.rollout(15, push_away)
+    assert long.transform.lcbt.episodes == 0
+    nan_target = make_env(lengths=(4, 5))
+    nan_target.transform.target.policy = lambda obs: torch.full((*obs.shape[:-1], 1), math.nan)
+    with pytest.raises(ValueError, match="target action contains NaN"):
+        nan_target.rollout(2, push_away)
