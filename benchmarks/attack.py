@@ -276,10 +276,14 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
         attack_time_share=float(np.median(share)),
     )
     row["ratio"] = row["attacked_steps_per_s"] / row["unattacked_steps_per_s"]
+    # The spread: each repeat's attacked run against the unattacked run just before it.
+    row["repeat_ratios"] = [round(a / p, 4) for p, a in zip(plain, attacked)]
     log(
         f"  collection {env_name} N={num_envs:>5}: unattacked {row['unattacked_steps_per_s']:>10,.0f}"
         f" steps/s, attacked {row['attacked_steps_per_s']:>10,.0f} steps/s, ratio "
-        f"{row['ratio']:.3f} (attack code {100 * row['attack_time_share']:.0f}% of the time)"
+        f"{row['ratio']:.3f} (repeats {min(row['repeat_ratios']):.3f}-"
+        f"{max(row['repeat_ratios']):.3f}; attack code {100 * row['attack_time_share']:.0f}% of "
+        "the time)"
     )
     return row
 
@@ -362,11 +366,73 @@ def load() -> list[float]:
     return [round(value, 2) for value in os.getloadavg()]
 
 
+SECTIONS = ("identity", "single", "batched", "memory", "collection", "ddpg")
+CHECKPOINT = Path(tempfile.gettempdir()) / "lcbt-attack-benchmark.json"
+# The commit of the last full run that did not record its commit (its machine was idle).
+_OLD = "f2dbb67 (idle machine, load below 1)"
+
+
+def measure(section: str, quick: bool):
+    """Runs one section of the benchmark and returns its figures."""
+    if section == "identity":
+        log("1. identity of decisions, ours vs baseline")
+        return check_identity(quick)
+    if section == "single":
+        log("2. us per step against tree size, one env (select + update, amortised)")
+        return {
+            "env1": time_vs_tree_size("env1", 600 if quick else 30_000, 3 if quick else 10),
+            "env3": time_vs_tree_size("env3", 1_500 if quick else 60_000, 3 if quick else 10),
+        }
+    if section == "batched":
+        log(
+            "3. batched: us per env-step (select on [n] queries + update_episode per ended episode)"
+        )
+        return [
+            batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
+            for name in ("env1", "env3")
+            for n in (16, 256, 4096)
+        ]
+    if section == "memory":
+        log("4. memory of the attack state, Env 3")
+        return memory(
+            20_000 if quick else 1_000_000,
+            300 if quick else 2_000,
+            2 if quick else 10,
+            10_000 if quick else 300_000,
+        )
+    if section == "collection":
+        log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
+        return [
+            collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3)
+            for n in (1, 256, 4096)
+        ]
+    log("6. attack share of a DDPG training run on Env 1")
+    return ddpg(400 if quick else 8_000, 100 if quick else 2_000)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="under a minute; prints every ratio")
     parser.add_argument("--skip-ddpg", action="store_true", help="leave out the DDPG run")
+    parser.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help="comma-separated sections to measure (default: all); the full run keeps the other "
+        "sections' figures, and the commit and load they were measured at, from "
+        "docs/performance.json",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"skip the sections a previous run at this commit finished (checkpoint: {CHECKPOINT})",
+    )
     args = parser.parse_args()
+    sections = [name for name in args.sections.split(",") if name]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        parser.error(f"--sections takes {', '.join(SECTIONS)}; got {', '.join(unknown)}")
+    if args.skip_ddpg and "ddpg" in sections:
+        sections.remove("ddpg")
     torch.set_num_threads(1)
     quick = args.quick
     started = time.perf_counter()
@@ -379,39 +445,36 @@ def main() -> None:
     }
     results["engine"] = pair("env1")[0].engine  # ours: LCBT(engine="auto")
     log(f"ours: torchrl_lcbt.LCBT, engine {results['engine']!r}")
-
-    log("1. identity of decisions, ours vs baseline")
-    results["identity"] = check_identity(quick)
-
-    log("2. us per step against tree size, one env (select + update, amortised)")
-    results["single"] = {
-        "env1": time_vs_tree_size("env1", 600 if quick else 30_000, 3 if quick else 10),
-        "env3": time_vs_tree_size("env3", 1_500 if quick else 60_000, 3 if quick else 10),
-    }
-
-    log("3. batched: us per env-step (select on [n] queries + update_episode per ended episode)")
-    results["batched"] = [
-        batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
-        for name in ("env1", "env3")
-        for n in (16, 256, 4096)
-    ]
-
-    log("4. memory of the attack state, Env 3")
-    results["memory"] = memory(
-        20_000 if quick else 1_000_000,
-        300 if quick else 2_000,
-        2 if quick else 10,
-        10_000 if quick else 300_000,
-    )
-
-    log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
-    results["collection"] = [
-        collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3) for n in (1, 256, 4096)
-    ]
-
-    if not args.skip_ddpg:
-        log("6. attack share of a DDPG training run on Env 1")
-        results["ddpg"] = ddpg(400 if quick else 8_000, 100 if quick else 2_000)
+    previous = {}
+    if not quick and (ROOT / "docs" / "performance.json").exists():
+        previous = json.loads((ROOT / "docs" / "performance.json").read_text())["details"]
+    checkpoint = {}
+    if args.resume and CHECKPOINT.exists():
+        checkpoint = json.loads(CHECKPOINT.read_text())
+        if (checkpoint.get("commit"), checkpoint.get("quick")) != (results["commit"], quick):
+            checkpoint = {}  # another commit or mode: measure again
+    provenance = dict(previous.get("provenance", {}))
+    for section in SECTIONS:
+        if section in sections and section in checkpoint.get("sections", {}):
+            log(f"{section}: from the checkpoint of this commit")
+            results[section] = checkpoint["sections"][section]
+            provenance[section] = checkpoint["provenance"][section]
+        elif section in sections:
+            before = load()
+            results[section] = measure(section, quick)
+            provenance[section] = {"commit": results["commit"], "load": [before, load()]}
+            checkpoint = {
+                "commit": results["commit"],
+                "quick": quick,
+                "sections": {**checkpoint.get("sections", {}), section: results[section]},
+                "provenance": {**checkpoint.get("provenance", {}), section: provenance[section]},
+            }
+            CHECKPOINT.write_text(json.dumps(checkpoint))
+        elif section in previous:
+            log(f"{section}: not measured, kept from docs/performance.json")
+            results[section] = previous[section]
+            provenance.setdefault(section, {"commit": previous.get("commit", _OLD), "load": None})
+    results["provenance"] = provenance
 
     results["seconds"] = time.perf_counter() - started
     results["load_at_end"] = load()

@@ -143,6 +143,16 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "drift through neighbouring cells towards the region a trained agent heads for; "
         f"{int(100 * results['attack_rate'])}% of the steps are attacked.",
         "",
+        "Sections measured at another commit or load than this run's (a partial run, "
+        "`--sections`, keeps the others from the previous file):",
+        "",
+        "| section | commit | load averages before -> after |",
+        "|---|---|---|",
+        *(
+            f"| {name} | `{where['commit']}` | {where['load'] if where['load'] else 'not recorded'} |"
+            for name, where in results.get("provenance", {}).items()
+        ),
+        "",
         "## Headline numbers and targets",
         "",
         "| key | value | target | met |",
