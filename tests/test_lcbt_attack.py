@@ -430,3 +430,28 @@ def test_lcbt_attack_fused_batch_step_raises_the_general_errors():
     nan_target.transform.target.policy = lambda obs: torch.full((*obs.shape[:-1], 1), math.nan)
     with pytest.raises(ValueError, match="target action contains NaN"):
         nan_target.rollout(2, push_away)
+
+
+class _DeviceRouteAttack(LCBTAttack):
+    """LCBTAttack whose decisions take the route of tensors on another device (here the CPU)."""
+
+    def _replace(self, obs, action, step, attacked):
+        return self._replace_on_device(action, step, attacked, self.partition._cell(obs))
+
+
+def test_lcbt_attack_device_route_equals_the_general_path():
+    """The other-device route (host transfers, packed replacements) gives the CPU path's run."""
+    runs = []
+    for route in (_DeviceRouteAttack, LCBTAttack):
+        reference = make_attack()
+        attack = route(reference.lcbt, reference.partition, reference.target)
+        attack.fused = False
+        env = TransformedEnv(DriftEnv([2, 3, 5, 4]), attack)
+        runs.append((attack, _run_records(env, 30, functools.partial(_mixed_agent, calls=[0]))))
+    (device, device_records), (general, general_records) = runs
+    for left, right in zip(device_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert torch.equal(left[field], right[field]), field
+    assert device.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, device.lcbt.state_dict()[key]), key

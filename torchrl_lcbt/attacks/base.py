@@ -256,8 +256,11 @@ class ActionAttack(Transform):
         # only) and lets the bookkeeping below skip its masking operations.
         every = partial is None
         stepping = self._all_stepping if every else partial.reshape(numel).bool()
+        # The step counters and the episode bookkeeping live on the host; the target set, the
+        # cells and the record on the env's device (docs/performance.md says what moves when).
+        stepping_host = stepping if stepping.device.type == "cpu" else stepping.cpu()
         step = self._step_count.clone()
-        self._check_step(step, stepping)
+        self._check_step(step, stepping_host)
         outside = ~self.target.contains(flat_obs, flat_action)
         if not every:
             outside &= stepping
@@ -286,9 +289,11 @@ class ActionAttack(Transform):
             "node": node,
             "cell": cell,
             "step": step,
-            "stepping": stepping,
+            "stepping": stepping_host,
             "counts": (loss, cost),
+            "host": run.host,
         }
+        run.host = None
         run.every = every
         run.attack_time += time.perf_counter() - start
         return tensordict
@@ -427,6 +432,10 @@ class ActionAttack(Transform):
             return next_tensordict
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        if reward.device.type != "cpu" or done.device.type != "cpu":
+            # To the host, for the step counters and the episode buffers: one transfer.
+            both = torch.stack((reward.double(), done.double())).cpu()
+            reward, done = both[0], both[1].bool()
         if subset:  # back to one row per env
             reward = torch.zeros(stepping.shape[0], dtype=reward.dtype).masked_scatter_(
                 stepping, reward
@@ -508,7 +517,7 @@ def _keep_rows(
     kept = {}
     for field, value in values.items():
         old = previous.get(field).to(value.device)
-        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size))))
+        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size)))).to(value.device)
         kept[field] = torch.where(row, value, old.reshape(value.shape))
     return kept
 
@@ -524,6 +533,7 @@ class _RunState:
         "pending",
         "every",
         "num_attacked",
+        "host",
     )
 
     def __init__(self) -> None:
@@ -535,3 +545,6 @@ class _RunState:
         self.every = True
         # Rows attacked at the current step (set before _replace, which may use it to skip masks).
         self.num_attacked: int | None = None
+        # Host copies of the step's (node, cell, attacked) when the env's tensors are on another
+        # device (set by _replace for the episode buffers), else None.
+        self.host: tuple[torch.Tensor, ...] | None = None

@@ -162,6 +162,8 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         # The grid's own NaN check repeats the one of _inv_call on the same observations.
         grid = type(partition) is GridPartition and obs.shape[-1] == partition.dim
         cell = partition._cell(obs) if grid else partition.cell(obs)
+        if cell.device.type != "cpu":
+            return self._replace_on_device(action, step, attacked, cell)
         attacked_rows = self._run.num_attacked
         if attacked_rows is None:
             attacked_rows = int(attacked.sum())
@@ -174,6 +176,26 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         chosen, replacement = self.lcbt.select(step[attacked], cell[attacked])
         node[attacked] = chosen
         return replacement, node, cell
+
+    def _replace_on_device(self, action, step, attacked, cell):
+        """:meth:`_replace` for tensors on another device than the CPU (where the trees are).
+
+        One transfer to the host (the cells and the verdicts, stacked) and one back (the
+        replacements and the chosen nodes, in one float64 block: node ids are exact there, and
+        float32 replacements survive the round trip). The host copies go to the episode buffers.
+        """
+        host = torch.stack((cell, attacked.long())).cpu()
+        cell_host, hit = host[0], host[1].bool()
+        node_host = torch.full_like(step, -1)
+        self._run.host = (node_host, cell_host, hit)
+        node = torch.full_like(cell, -1)
+        if not bool(hit.any()):
+            return action[:0], node, cell
+        chosen, replacement = self.lcbt.select(step[hit], cell_host[hit])
+        node_host[hit] = chosen
+        block = torch.cat((replacement.double(), chosen.double()[:, None]), 1).to(cell.device)
+        node[attacked] = block[:, -1].long()
+        return block[:, :-1].to(replacement.dtype), node, cell
 
     # ------------------------------------------------------------------ episode buffers
     def _init_buffers(self, numel: int) -> None:
@@ -211,6 +233,9 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         if self.update != "auto":
             return
         buffer = self._buffer
+        if record.get("host") is not None:  # tensors on another device: their host copies
+            node, cell, attacked = record["host"]
+            record = {**record, "node": node, "cell": cell, "attacked": attacked}
         if record.get("every", False):
             # Every env stepped: one flat put per column (row env, column step), no masks.
             flat = self._buffer_rows + record["step"]

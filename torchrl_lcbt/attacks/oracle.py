@@ -62,6 +62,7 @@ class OracleAttack(ActionAttack):
         self.worst_action = worst_action
 
     def _replace(self, obs, action, step, attacked):
+        step = step.to(obs.device)  # the host's step counters, on the env's device
         missing = torch.full_like(step, -1)
         if not bool(attacked.any()):
             return action[:0], missing, missing.clone()
