@@ -5,7 +5,7 @@ with a random policy on the native batched vehicle5d env (``N`` envs) four ways,
 unattacked; with a transform that does nothing; with one that only writes a constant record (what
 TorchRL's handling of the five record entries costs); with ``make_attack("vehicle5d", "lcbt")``.
 For the attacked run it times each piece of the attack's batch step with wrappers
-(``time.perf_counter`` around the kernels and calls named below) and prints microseconds per
+(thread CPU time around the kernels and calls named below) and prints microseconds per
 batch step, the attack's own code (``attack_time``) and the rest by difference. Process CPU time
 and wall time both: the machine is shared, and CPU time is less disturbed by other work.
 """
@@ -26,7 +26,7 @@ from torchrl.envs.utils import RandomPolicy
 from torchrl_lcbt.envs import kernels as target_kernels
 from torchrl_lcbt.envs.targets import VehicleTargetPolicy
 
-from torchrl_lcbt import envs
+from torchrl_lcbt import LCBTAttack, envs
 from torchrl_lcbt.algorithm.compiled.lcbt import CompiledLCBT
 from torchrl_lcbt.attacks import kernels as attack_kernels
 from torchrl_lcbt.attacks import record as record_module
@@ -72,6 +72,8 @@ class _RecordOnly(_Nothing):
 
 
 TIMED = [
+    (LCBTAttack, "_inv_call", "the attack before the base env's step (CPU)"),
+    (LCBTAttack, "_step", "the attack after the base env's step (CPU)"),
     (attack_kernels, "screen", "cells, step indices, NaN and horizon checks (kernel)"),
     (VehicleTargetPolicy, "forward", "target policy (Env 3's analytic policy)"),
     (TargetActionSet, "_distance_unchecked", "target policy + distance to it"),
@@ -90,11 +92,11 @@ def _wrap(owner, name: str, totals: dict) -> None:
 
     @functools.wraps(original)
     def timed(*args, **kwargs):
-        start = time.perf_counter()
+        start = time.thread_time()
         try:
             return original(*args, **kwargs)
         finally:
-            totals[name] += time.perf_counter() - start
+            totals[name] += time.thread_time() - start
 
     setattr(owner, name, timed)
 
@@ -148,10 +150,10 @@ def main() -> None:
         _wrap(owner, name, totals)
     steps = args.batches * 10
     _, _, own = run(args.num_envs, "attack", args.batches)
-    print("pieces of the attack (wall us per batch step, one timed run):")
+    print("pieces of the attack (CPU us per batch step, thread time, one timed run):")
     for _, name, label in TIMED:
         print(f"  {1e6 * totals[name] / steps:8.1f}  {label}")
-    print(f"  {own:8.1f}  attack code in all (attack_time)")
+    print(f"  {own:8.1f}  attack code in all (attack_time, wall)")
 
 
 if __name__ == "__main__":
