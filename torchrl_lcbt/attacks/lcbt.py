@@ -42,6 +42,11 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
             rebuilt from collected data).
         record_key: where the per-step record is written. Default: ``"attack"``.
 
+    Attributes:
+        fused: whether batch steps on CPU tensors take the fused path (compiled calls, see
+            :mod:`torchrl_lcbt.attacks.fused`) when they can. Default: ``True``; ``False`` forces
+            the general path (the same records and trees).
+
     Examples:
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
