@@ -1,9 +1,11 @@
 """Where a batch step of the attacked vehicle5d Collector goes (one-off diagnostic).
 
 ``python benchmarks/ad_hoc/attack_step_profile.py N [--batches B]``: runs a TorchRL ``Collector``
-with a random policy on the native batched vehicle5d env (``N`` envs) four ways, interleaved:
+with a random policy on the native batched vehicle5d env (``N`` envs) five ways, interleaved:
 unattacked; with a transform that does nothing; with one that only writes a constant record (what
-TorchRL's handling of the five record entries costs); with ``make_attack("vehicle5d", "lcbt")``.
+TorchRL's handling of the five record entries costs); with ``make_attack("vehicle5d", "lcbt")`` on
+its general path (``fused = False`` and the target policy's torch path: the code before the fused
+path); and as built (the fused path).
 For the attacked run it times each piece of the attack's batch step with wrappers
 (thread CPU time around the kernels and calls named below) and prints microseconds per
 batch step, the attack's own code (``attack_time``) and the rest by difference. Process CPU time
@@ -108,9 +110,15 @@ def run(num_envs: int, kind: str, batches: int) -> tuple[float, float, float]:
         env = TransformedEnv(env, _Nothing())
     elif kind == "record":
         env = TransformedEnv(env, _RecordOnly())
-    elif kind == "attack":
+    elif kind in ("attack", "general"):
         attack = envs.make_attack("vehicle5d", "lcbt")
+        # "general": the path every batch step took before the fused one (the torch calls of
+        # the transform and of the target policy), for a before/after in the same process.
+        attack.fused = kind == "attack"
         env = TransformedEnv(env, attack)
+    policy_forward = VehicleTargetPolicy.forward
+    if kind == "general":
+        VehicleTargetPolicy.forward = VehicleTargetPolicy._forward_torch
     policy = RandomPolicy(env.full_action_spec)
     frames = max(num_envs * 10, 200)
     collector = Collector(env, policy, frames_per_batch=frames, total_frames=frames * (batches + 1))
@@ -122,6 +130,7 @@ def run(num_envs: int, kind: str, batches: int) -> tuple[float, float, float]:
     cpu, wall = time.process_time() - cpu, time.perf_counter() - wall
     own = attack.attack_time - attack_start if attack is not None else 0.0
     collector.shutdown()
+    VehicleTargetPolicy.forward = policy_forward
     steps = collected / num_envs
     return 1e6 * cpu / steps, 1e6 * wall / steps, 1e6 * own / steps
 
@@ -135,7 +144,7 @@ def main() -> None:
     torch.set_num_threads(1)
     rows = defaultdict(list)
     for _ in range(args.repeats):
-        for kind in ("plain", "nothing", "record", "attack"):
+        for kind in ("plain", "nothing", "record", "general", "attack"):
             rows[kind].append(run(args.num_envs, kind, args.batches))
     print(f"N = {args.num_envs}, us per batch step (median of {args.repeats}; cpu / wall):")
     for kind, values in rows.items():
@@ -144,7 +153,13 @@ def main() -> None:
             f"  {kind:8s} {cpu:8.0f} / {wall:8.0f}" + (f"   attack code {own:.0f}" if own else "")
         )
     plain = np.median([v[0] for v in rows["plain"]])
-    print(f"  ratio (cpu): {plain / np.median([v[0] for v in rows['attack']]):.3f}")
+    for kind in ("general", "attack"):
+        ratios = [p[0] / a[0] for p, a in zip(rows["plain"], rows[kind])]
+        print(
+            f"  ratio to unattacked ({kind}, cpu): median "
+            f"{plain / np.median([v[0] for v in rows[kind]]):.3f}, repeats "
+            + " ".join(f"{r:.3f}" for r in ratios)
+        )
     totals: dict = defaultdict(float)
     for owner, name, _ in TIMED:
         _wrap(owner, name, totals)
