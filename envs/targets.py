@@ -147,6 +147,8 @@ class VehicleTargetPolicy(nn.Module):
         super().__init__()
         self.center = float(center)
         self.radius = float(radius)
+        if numba_available():  # the CPU path's kernels, compiled (or loaded) now, not mid-run
+            from torchrl_lcbt.envs import kernels  # noqa: F401
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         if _compiled_rows(observation):

@@ -10,7 +10,7 @@ from tensordict.utils import NestedKey
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.attacks.base import ActionAttack
-from torchrl_lcbt.attacks.fused import FusedBatchStep
+from torchrl_lcbt.attacks.fused import FusedBatchStep, _kernels
 from torchrl_lcbt.attacks.partition import GridPartition
 from torchrl_lcbt.attacks.target import TargetActionSet
 
@@ -102,6 +102,8 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         self.lcbt = lcbt
         self.partition = partition
         self.update = update
+        if lcbt.engine == "compiled":
+            _kernels()  # compiled (or loaded from numba's cache) now, not at the first batch step
 
     @property
     def completed_episodes(self) -> int:
