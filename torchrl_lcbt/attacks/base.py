@@ -259,6 +259,7 @@ class ActionAttack(Transform):
         # The step counters and the episode bookkeeping live on the host; the target set, the
         # cells and the record on the env's device (docs/performance.md says what moves when).
         stepping_host = stepping if stepping.device.type == "cpu" else stepping.cpu()
+        self._run.host = None  # set again by a _replace that moves this step's data to the host
         step = self._step_count.clone()
         self._check_step(step, stepping_host)
         outside = ~self.target.contains(flat_obs, flat_action)
