@@ -1,4 +1,7 @@
-"""Plots and the Markdown page of ``benchmarks/attack.py`` (``docs/performance.md``)."""
+"""Plots and the Markdown page of ``benchmarks/attack.py`` (``docs/performance.md``).
+
+``python benchmarks/report.py`` renders them again from ``docs/performance.json``.
+"""
 
 from __future__ import annotations
 
@@ -259,3 +262,15 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
     if limits.exists():  # the hand-written analysis of the missed targets
         lines.append(limits.read_text())
     (docs / "performance.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    # Re-renders docs/performance.md and the plots from docs/performance.json (after an edit of
+    # performance_limits.md, say), without measuring anything.
+    import json
+
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    figures = json.loads((docs / "performance.json").read_text())
+    details = figures.pop("details")
+    write_report(details, figures, docs)
+    print("wrote docs/performance.md and docs/img/performance/*.png from docs/performance.json")
