@@ -146,8 +146,8 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "drift through neighbouring cells towards the region a trained agent heads for; "
         f"{int(100 * results['attack_rate'])}% of the steps are attacked.",
         "",
-        "Sections measured at another commit or load than this run's (a partial run, "
-        "`--sections`, keeps the others from the previous file):",
+        "Where each section's figures come from (a partial run, `--sections`, keeps the other "
+        "sections' figures from the previous file, with their commit and load):",
         "",
         "| section | commit | load averages before -> after |",
         "|---|---|---|",
