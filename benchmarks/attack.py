@@ -242,7 +242,7 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
 
     frames = max(num_envs * 10, 200)
 
-    def run(attacked: bool) -> tuple[float, float]:
+    def run(attacked: bool) -> tuple[float, float, float]:
         env = envs.make_env(env_name, batch_size=[num_envs], seed=0)
         attack = None
         if attacked:
@@ -254,20 +254,25 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
         )
         iterator = iter(collector)
         next(iterator)  # warm-up batch
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         attack_start = attack.attack_time if attack is not None else 0.0
         collected = sum(batch.numel() for batch in iterator)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         share = (attack.attack_time - attack_start) / seconds if attack is not None else 0.0
         collector.shutdown()
-        return collected / seconds, share
+        # The collector runs in this process: its CPU time is the work done, less disturbed
+        # than the wall time when other processes share the cores.
+        return collected / seconds, share, collected / cpu
 
-    plain, attacked, share = [], [], []
+    plain, attacked, share, plain_cpu, attacked_cpu = [], [], [], [], []
     for _ in range(repeats):  # interleaved
-        plain.append(run(False)[0])
-        rate, fraction = run(True)
+        rate, _, cpu_rate = run(False)
+        plain.append(rate)
+        plain_cpu.append(cpu_rate)
+        rate, fraction, cpu_rate = run(True)
         attacked.append(rate)
         share.append(fraction)
+        attacked_cpu.append(cpu_rate)
     row = dict(
         env=env_name,
         num_envs=num_envs,
@@ -278,12 +283,16 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
     row["ratio"] = row["attacked_steps_per_s"] / row["unattacked_steps_per_s"]
     # The spread: each repeat's attacked run against the unattacked run just before it.
     row["repeat_ratios"] = [round(a / p, 4) for p, a in zip(plain, attacked)]
+    # The same in env-steps per CPU second of this process (supplementary: wall time is the
+    # target's measure).
+    row["cpu_ratio"] = float(np.median(attacked_cpu) / np.median(plain_cpu))
+    row["repeat_cpu_ratios"] = [round(a / p, 4) for p, a in zip(plain_cpu, attacked_cpu)]
     log(
         f"  collection {env_name} N={num_envs:>5}: unattacked {row['unattacked_steps_per_s']:>10,.0f}"
         f" steps/s, attacked {row['attacked_steps_per_s']:>10,.0f} steps/s, ratio "
         f"{row['ratio']:.3f} (repeats {min(row['repeat_ratios']):.3f}-"
-        f"{max(row['repeat_ratios']):.3f}; attack code {100 * row['attack_time_share']:.0f}% of "
-        "the time)"
+        f"{max(row['repeat_ratios']):.3f}; per CPU second {row['cpu_ratio']:.3f}; attack code "
+        f"{100 * row['attack_time_share']:.0f}% of the time)"
     )
     return row
 
@@ -509,6 +518,9 @@ def headline(results: dict) -> dict:
     summary["env3_memory_steps"] = results["memory"]["ours"][-1]["steps"]
     for row in results["collection"]:
         summary[f"collection_ratio_{row['num_envs']}"] = round(row["ratio"], 4)
+    for row in results["collection"]:
+        if "cpu_ratio" in row:
+            summary[f"collection_cpu_ratio_{row['num_envs']}"] = round(row["cpu_ratio"], 4)
     if "ddpg" in results:
         summary["ddpg_attack_time_fraction"] = round(results["ddpg"]["attack_time_fraction"], 5)
     return summary

@@ -242,6 +242,7 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
                 ("unattacked steps/s", "unattacked_steps_per_s", ",.0f"),
                 ("attacked steps/s", "attacked_steps_per_s", ",.0f"),
                 ("ratio", "ratio", ".3f"),
+                ("ratio per CPU second", "cpu_ratio", ".3f"),
                 ("attack code share", "attack_time_share", ".2f"),
             ],
         ),
