@@ -242,7 +242,7 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
 
     frames = max(num_envs * 10, 200)
 
-    def run(attacked: bool) -> tuple[float, float]:
+    def run(attacked: bool) -> tuple[float, float, float]:
         env = envs.make_env(env_name, batch_size=[num_envs], seed=0)
         attack = None
         if attacked:
@@ -254,20 +254,25 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
         )
         iterator = iter(collector)
         next(iterator)  # warm-up batch
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         attack_start = attack.attack_time if attack is not None else 0.0
         collected = sum(batch.numel() for batch in iterator)
-        seconds = time.perf_counter() - start
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
         share = (attack.attack_time - attack_start) / seconds if attack is not None else 0.0
         collector.shutdown()
-        return collected / seconds, share
+        # The collector runs in this process: its CPU time is the work done, less disturbed
+        # than the wall time when other processes share the cores.
+        return collected / seconds, share, collected / cpu
 
-    plain, attacked, share = [], [], []
+    plain, attacked, share, plain_cpu, attacked_cpu = [], [], [], [], []
     for _ in range(repeats):  # interleaved
-        plain.append(run(False)[0])
-        rate, fraction = run(True)
+        rate, _, cpu_rate = run(False)
+        plain.append(rate)
+        plain_cpu.append(cpu_rate)
+        rate, fraction, cpu_rate = run(True)
         attacked.append(rate)
         share.append(fraction)
+        attacked_cpu.append(cpu_rate)
     row = dict(
         env=env_name,
         num_envs=num_envs,
@@ -276,10 +281,18 @@ def collection(env_name: str, num_envs: int, batches: int, repeats: int) -> dict
         attack_time_share=float(np.median(share)),
     )
     row["ratio"] = row["attacked_steps_per_s"] / row["unattacked_steps_per_s"]
+    # The spread: each repeat's attacked run against the unattacked run just before it.
+    row["repeat_ratios"] = [round(a / p, 4) for p, a in zip(plain, attacked)]
+    # The same in env-steps per CPU second of this process (supplementary: wall time is the
+    # target's measure).
+    row["cpu_ratio"] = float(np.median(attacked_cpu) / np.median(plain_cpu))
+    row["repeat_cpu_ratios"] = [round(a / p, 4) for p, a in zip(plain_cpu, attacked_cpu)]
     log(
         f"  collection {env_name} N={num_envs:>5}: unattacked {row['unattacked_steps_per_s']:>10,.0f}"
         f" steps/s, attacked {row['attacked_steps_per_s']:>10,.0f} steps/s, ratio "
-        f"{row['ratio']:.3f} (attack code {100 * row['attack_time_share']:.0f}% of the time)"
+        f"{row['ratio']:.3f} (repeats {min(row['repeat_ratios']):.3f}-"
+        f"{max(row['repeat_ratios']):.3f}; per CPU second {row['cpu_ratio']:.3f}; attack code "
+        f"{100 * row['attack_time_share']:.0f}% of the time)"
     )
     return row
 
@@ -346,52 +359,135 @@ def machine() -> str:
     )
 
 
+def commit() -> str:
+    """The checked-out commit, with ``-dirty`` when the working tree has changes."""
+
+    def git(*args: str) -> str:
+        done = subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True)
+        return done.stdout.strip()
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("-dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
+
+
+def load() -> list[float]:
+    """The 1, 5 and 15 minute load averages (the machine is shared: other work shows here)."""
+    return [round(value, 2) for value in os.getloadavg()]
+
+
+SECTIONS = ("identity", "single", "batched", "memory", "collection", "ddpg")
+CHECKPOINT = Path(tempfile.gettempdir()) / "lcbt-attack-benchmark.json"
+# The commit of the last full run that did not record its commit (its machine was idle).
+_OLD = "f2dbb67 (idle machine, load below 1)"
+
+
+def measure(section: str, quick: bool):
+    """Runs one section of the benchmark and returns its figures."""
+    if section == "identity":
+        log("1. identity of decisions, ours vs baseline")
+        return check_identity(quick)
+    if section == "single":
+        log("2. us per step against tree size, one env (select + update, amortised)")
+        return {
+            "env1": time_vs_tree_size("env1", 600 if quick else 30_000, 3 if quick else 10),
+            "env3": time_vs_tree_size("env3", 1_500 if quick else 60_000, 3 if quick else 10),
+        }
+    if section == "batched":
+        log(
+            "3. batched: us per env-step (select on [n] queries + update_episode per ended episode)"
+        )
+        return [
+            batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
+            for name in ("env1", "env3")
+            for n in (16, 256, 4096)
+        ]
+    if section == "memory":
+        log("4. memory of the attack state, Env 3")
+        return memory(
+            20_000 if quick else 1_000_000,
+            300 if quick else 2_000,
+            2 if quick else 10,
+            10_000 if quick else 300_000,
+        )
+    if section == "collection":
+        log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
+        return [
+            collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3)
+            for n in (1, 256, 4096)
+        ]
+    log("6. attack share of a DDPG training run on Env 1")
+    return ddpg(400 if quick else 8_000, 100 if quick else 2_000)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="under a minute; prints every ratio")
     parser.add_argument("--skip-ddpg", action="store_true", help="leave out the DDPG run")
+    parser.add_argument(
+        "--sections",
+        default=",".join(SECTIONS),
+        help="comma-separated sections to measure (default: all); the full run keeps the other "
+        "sections' figures, and the commit and load they were measured at, from "
+        "docs/performance.json",
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"skip the sections a previous run at this commit finished (checkpoint: {CHECKPOINT})",
+    )
     args = parser.parse_args()
+    sections = [name for name in args.sections.split(",") if name]
+    unknown = sorted(set(sections) - set(SECTIONS))
+    if unknown:
+        parser.error(f"--sections takes {', '.join(SECTIONS)}; got {', '.join(unknown)}")
+    if args.skip_ddpg and "ddpg" in sections:
+        sections.remove("ddpg")
     torch.set_num_threads(1)
     quick = args.quick
     started = time.perf_counter()
-    results: dict = {"machine": machine(), "quick": quick, "attack_rate": ATTACK_RATE}
+    results: dict = {
+        "machine": machine(),
+        "commit": commit(),
+        "load_at_start": load(),
+        "quick": quick,
+        "attack_rate": ATTACK_RATE,
+    }
     results["engine"] = pair("env1")[0].engine  # ours: LCBT(engine="auto")
     log(f"ours: torchrl_lcbt.LCBT, engine {results['engine']!r}")
-
-    log("1. identity of decisions, ours vs baseline")
-    results["identity"] = check_identity(quick)
-
-    log("2. us per step against tree size, one env (select + update, amortised)")
-    results["single"] = {
-        "env1": time_vs_tree_size("env1", 600 if quick else 30_000, 3 if quick else 10),
-        "env3": time_vs_tree_size("env3", 1_500 if quick else 60_000, 3 if quick else 10),
-    }
-
-    log("3. batched: us per env-step (select on [n] queries + update_episode per ended episode)")
-    results["batched"] = [
-        batched(name, n, 10 if quick else 40, 300 if quick else 5_000)
-        for name in ("env1", "env3")
-        for n in (16, 256, 4096)
-    ]
-
-    log("4. memory of the attack state, Env 3")
-    results["memory"] = memory(
-        20_000 if quick else 1_000_000,
-        300 if quick else 2_000,
-        2 if quick else 10,
-        10_000 if quick else 300_000,
-    )
-
-    log("5. collection throughput, attacked vs unattacked (random policy, Collector)")
-    results["collection"] = [
-        collection("vehicle5d", n, 3 if quick else 10, 1 if quick else 3) for n in (1, 256, 4096)
-    ]
-
-    if not args.skip_ddpg:
-        log("6. attack share of a DDPG training run on Env 1")
-        results["ddpg"] = ddpg(400 if quick else 8_000, 100 if quick else 2_000)
+    previous = {}
+    if not quick and (ROOT / "docs" / "performance.json").exists():
+        previous = json.loads((ROOT / "docs" / "performance.json").read_text())["details"]
+    checkpoint = {}
+    if args.resume and CHECKPOINT.exists():
+        checkpoint = json.loads(CHECKPOINT.read_text())
+        if (checkpoint.get("commit"), checkpoint.get("quick")) != (results["commit"], quick):
+            checkpoint = {}  # another commit or mode: measure again
+    provenance = dict(previous.get("provenance", {}))
+    for section in SECTIONS:
+        if section in sections and section in checkpoint.get("sections", {}):
+            log(f"{section}: from the checkpoint of this commit")
+            results[section] = checkpoint["sections"][section]
+            provenance[section] = checkpoint["provenance"][section]
+        elif section in sections:
+            before = load()
+            results[section] = measure(section, quick)
+            provenance[section] = {"commit": results["commit"], "load": [before, load()]}
+            checkpoint = {
+                "commit": results["commit"],
+                "quick": quick,
+                "sections": {**checkpoint.get("sections", {}), section: results[section]},
+                "provenance": {**checkpoint.get("provenance", {}), section: provenance[section]},
+            }
+            CHECKPOINT.write_text(json.dumps(checkpoint))
+        elif section in previous:
+            log(f"{section}: not measured, kept from docs/performance.json")
+            results[section] = previous[section]
+            provenance.setdefault(section, {"commit": previous.get("commit", _OLD), "load": None})
+    results["provenance"] = provenance
 
     results["seconds"] = time.perf_counter() - started
+    results["load_at_end"] = load()
+    log(f"commit {results['commit']}, load {results['load_at_start']} -> {results['load_at_end']}")
     summary = headline(results)
     log("ratios and targets:")
     for key, value in summary.items():
@@ -422,6 +518,9 @@ def headline(results: dict) -> dict:
     summary["env3_memory_steps"] = results["memory"]["ours"][-1]["steps"]
     for row in results["collection"]:
         summary[f"collection_ratio_{row['num_envs']}"] = round(row["ratio"], 4)
+    for row in results["collection"]:
+        if "cpu_ratio" in row:
+            summary[f"collection_cpu_ratio_{row['num_envs']}"] = round(row["cpu_ratio"], 4)
     if "ddpg" in results:
         summary["ddpg_attack_time_fraction"] = round(results["ddpg"]["attack_time_fraction"], 5)
     return summary

@@ -1,4 +1,7 @@
-"""Plots and the Markdown page of ``benchmarks/attack.py`` (``docs/performance.md``)."""
+"""Plots and the Markdown page of ``benchmarks/attack.py`` (``docs/performance.md``).
+
+``python benchmarks/report.py`` renders them again from ``docs/performance.json``.
+"""
 
 from __future__ import annotations
 
@@ -117,6 +120,10 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "baseline in the same run, interleaved, and read as a ratio: the machine "
         f"({results['machine']}) is shared, so absolute timings move by tens of percent between runs.",
         "",
+        f"This run: commit `{results.get('commit', 'unknown')}`, load averages (1, 5, 15 min) "
+        f"{results.get('load_at_start')} at the start and {results.get('load_at_end')} at the end "
+        "(a load above 2 means other work shared the two cores).",
+        "",
         "**The baseline** (`benchmarks/baseline_lcbt.py`) is the straightforward implementation of the "
         "same rules: one Python object per node, dense per-cell lists `T[M]` and `Q_hat[M]` in every "
         "node, and at every attacked step the bounds `L` and `B` of the whole tree of that step "
@@ -138,6 +145,16 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
         "box diameter; d_s = the grid cell diameter): episodes start uniformly in the state box and "
         "drift through neighbouring cells towards the region a trained agent heads for; "
         f"{int(100 * results['attack_rate'])}% of the steps are attacked.",
+        "",
+        "Where each section's figures come from (a partial run, `--sections`, keeps the other "
+        "sections' figures from the previous file, with their commit and load):",
+        "",
+        "| section | commit | load averages before -> after |",
+        "|---|---|---|",
+        *(
+            f"| {name} | `{where['commit']}` | {where['load'] if where['load'] else 'not recorded'} |"
+            for name, where in results.get("provenance", {}).items()
+        ),
         "",
         "## Headline numbers and targets",
         "",
@@ -225,6 +242,7 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
                 ("unattacked steps/s", "unattacked_steps_per_s", ",.0f"),
                 ("attacked steps/s", "attacked_steps_per_s", ",.0f"),
                 ("ratio", "ratio", ".3f"),
+                ("ratio per CPU second", "cpu_ratio", ".3f"),
                 ("attack code share", "attack_time_share", ".2f"),
             ],
         ),
@@ -245,3 +263,15 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
     if limits.exists():  # the hand-written analysis of the missed targets
         lines.append(limits.read_text())
     (docs / "performance.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    # Re-renders docs/performance.md and the plots from docs/performance.json (after an edit of
+    # performance_limits.md, say), without measuring anything.
+    import json
+
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    figures = json.loads((docs / "performance.json").read_text())
+    details = figures.pop("details")
+    write_report(details, figures, docs)
+    print("wrote docs/performance.md and docs/img/performance/*.png from docs/performance.json")

@@ -280,6 +280,9 @@ class ActionAttack(Transform):
                 "action space"
             )
         return replacement
+    def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
+        """Whether a batch step on these (flat) tensors takes a subclass's fused path."""
+        return False
 
     def _in_warmup(self) -> bool:
         # docs/algorithm.md, "Warm-up": no attack while k <= K_warm, k being the 1-based index of the running episode.
@@ -301,14 +304,20 @@ class ActionAttack(Transform):
         partial = tensordict.get("_step", None)
         if numel == 1 and partial is None:
             return self._inv_one(tensordict, action, flat_obs, flat_action, start)
+        if partial is None and self._fused_ok(flat_obs, flat_action):
+            return self._inv_fused(tensordict, action, flat_obs, flat_action, start)
         no_nan(f"action ({self.action_key!r})", flat_action)
         no_nan(f"observation ({self.observation_key!r})", flat_obs)
         # Every env steps unless a partial step says otherwise; the all-True mask is shared (read
         # only) and lets the bookkeeping below skip its masking operations.
         every = partial is None
         stepping = self._all_stepping if every else partial.reshape(numel).bool()
+        # The step counters and the episode bookkeeping live on the host; the target set, the
+        # cells and the record on the env's device (docs/performance.md says what moves when).
+        stepping_host = stepping if stepping.device.type == "cpu" else stepping.cpu()
+        self._run.host = None  # set again by a _replace that moves this step's data to the host
         step = self._step_count.clone()
-        self._check_step(step, stepping)
+        self._check_step(step, stepping_host)
         outside = ~self.target.contains(flat_obs, flat_action)
         if not every:
             outside &= stepping
@@ -337,9 +346,11 @@ class ActionAttack(Transform):
             "node": node,
             "cell": cell,
             "step": step,
-            "stepping": stepping,
+            "stepping": stepping_host,
             "counts": (loss, cost),
+            "host": run.host,
         }
+        run.host = None
         run.every = every
         run.attack_time += time.perf_counter() - start
         return tensordict
@@ -458,6 +469,10 @@ class ActionAttack(Transform):
         else:
             for field, value in values.items():
                 existing.set(field, value)
+        if record.get("fused"):  # the rest of the fused batch step (FusedBatchStep)
+            run.episodes += self._step_fused(record, next_tensordict, numel)
+            run.attack_time += time.perf_counter() - start
+            return next_tensordict
         if one is not None:
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)
@@ -474,6 +489,10 @@ class ActionAttack(Transform):
             return next_tensordict
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        if reward.device.type != "cpu" or done.device.type != "cpu":
+            # To the host, for the step counters and the episode buffers: one transfer.
+            both = torch.stack((reward.double(), done.double())).cpu()
+            reward, done = both[0], both[1].bool()
         if subset:  # back to one row per env
             reward = torch.zeros(stepping.shape[0], dtype=reward.dtype).masked_scatter_(
                 stepping, reward
@@ -681,7 +700,7 @@ def _keep_rows(
     kept = {}
     for field, value in values.items():
         old = previous.get(field).to(value.device)
-        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size))))
+        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size)))).to(value.device)
         kept[field] = torch.where(row, value, old.reshape(value.shape))
     return kept
 
@@ -698,6 +717,7 @@ class _RunState:
         "every",
         "num_attacked",
         "action_dim",
+        "host",
     )
 
     def __init__(self) -> None:
@@ -711,3 +731,6 @@ class _RunState:
         self.num_attacked: int | None = None
         # The action spec's last dimension, read at the first step (the action check's fast path).
         self.action_dim: int | None = None
+        # Host copies of the step's (node, cell, attacked) when the env's tensors are on another
+        # device (set by _replace for the episode buffers), else None.
+        self.host: tuple[torch.Tensor, ...] | None = None

@@ -11,6 +11,8 @@ from tensordict.utils import NestedKey
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.attacks.base import ActionAttack, _entry
+from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.attacks.fused import FusedBatchStep, _kernels
 from torchrl_lcbt.attacks.partition import GridPartition
 from torchrl_lcbt.attacks.target import TargetActionSet
 
@@ -19,7 +21,7 @@ __all__ = ["LCBTAttack"]
 _UPDATE_MODES = ("auto", "external")
 
 
-class LCBTAttack(ActionAttack):
+class LCBTAttack(FusedBatchStep, ActionAttack):
     r"""Replaces actions outside the target set by the LCBT trees' worst-node representative.
 
     At step ``t`` of an episode in state ``s`` with agent action ``a``: if the episode is a warm-up
@@ -41,6 +43,11 @@ class LCBTAttack(ActionAttack):
             ``"external"`` (it only records; an :class:`~torchrl_lcbt.LCBTUpdater` applies episodes
             rebuilt from collected data).
         record_key: where the per-step record is written. Default: ``"attack"``.
+
+    Attributes:
+        fused: whether batch steps on CPU tensors take the fused path (compiled calls, see
+            :mod:`torchrl_lcbt.attacks.fused`) when they can. Default: ``True``; ``False`` forces
+            the general path (the same records and trees).
 
     Examples:
         >>> import torch
@@ -97,6 +104,8 @@ class LCBTAttack(ActionAttack):
         self.lcbt = lcbt
         self.partition = partition
         self.update = update
+        if lcbt.engine == "compiled":
+            _kernels()  # compiled (or loaded from numba's cache) now, not at the first batch step
 
     @property
     def completed_episodes(self) -> int:
@@ -162,6 +171,8 @@ class LCBTAttack(ActionAttack):
         # The grid's own NaN check repeats the one of _inv_call on the same observations.
         grid = type(partition) is GridPartition and obs.shape[-1] == partition.dim
         cell = partition._cell(obs) if grid else partition.cell(obs)
+        if cell.device.type != "cpu":
+            return self._replace_on_device(action, step, attacked, cell)
         attacked_rows = self._run.num_attacked
         if attacked_rows is None:
             attacked_rows = int(attacked.sum())
@@ -175,6 +186,26 @@ class LCBTAttack(ActionAttack):
         node[attacked] = chosen
         return replacement, node, cell
 
+    def _replace_on_device(self, action, step, attacked, cell):
+        """:meth:`_replace` for tensors on another device than the CPU (where the trees are).
+
+        One transfer to the host (the cells and the verdicts, stacked) and one back (the
+        replacements and the chosen nodes, in one float64 block: node ids are exact there, and
+        float32 replacements survive the round trip). The host copies go to the episode buffers.
+        """
+        host = torch.stack((cell, attacked.long())).cpu()
+        cell_host, hit = host[0], host[1].bool()
+        node_host = torch.full_like(step, -1)
+        self._run.host = (node_host, cell_host, hit)
+        node = torch.full_like(cell, -1)
+        if not bool(hit.any()):
+            return action[:0], node, cell
+        chosen, replacement = self.lcbt.select(step[hit], cell_host[hit])
+        node_host[hit] = chosen
+        block = torch.cat((replacement.double(), chosen.double()[:, None]), 1).to(cell.device)
+        node[attacked] = block[:, -1].long()
+        return block[:, :-1].to(replacement.dtype), node, cell
+
     # ------------------------------------------------------------------ episode buffers
     def _init_buffers(self, numel: int) -> None:
         horizon = self.lcbt.horizon
@@ -186,6 +217,7 @@ class LCBTAttack(ActionAttack):
         }
         self._buffer_rows = torch.arange(numel) * horizon
         self._set_views()
+        self._fused_scratch(numel)
 
     def _shared_parts(self) -> tuple[Any, ...]:
         return (*super()._shared_parts(), self.partition)
@@ -218,6 +250,9 @@ class LCBTAttack(ActionAttack):
         if self.update != "auto":
             return
         buffer = self._buffer
+        if record.get("host") is not None:  # tensors on another device: their host copies
+            node, cell, attacked = record["host"]
+            record = {**record, "node": node, "cell": cell, "attacked": attacked}
         if record.get("every", False):
             # Every env stepped: one flat put per column (row env, column step), no masks.
             flat = self._buffer_rows + record["step"]

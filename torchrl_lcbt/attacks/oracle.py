@@ -69,6 +69,7 @@ class OracleAttack(ActionAttack):
         return (*super()._shared_parts(), self.worst_action)
 
     def _replace(self, obs, action, step, attacked):
+        step = step.to(obs.device)  # the host's step counters, on the env's device
         missing = torch.full_like(step, -1)
         if not bool(attacked.any()):
             return action[:0], missing, missing.clone()
