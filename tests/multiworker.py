@@ -26,7 +26,7 @@ LENGTHS = ((3, 7), (4, 10))
 def make_attack() -> LCBTAttack:
     """LCBT on DriftEnv with a large nu1, so that trees expand within a few hundred steps."""
     partition = GridPartition([0.0], [1.0], cells_per_dim=4)
-    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=4, nu1=40.0, rho=0.5)
+    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=4, nu1=40.0, rho=0.5, cell_diameter=0.0)
     target = TargetActionSet(lambda obs: torch.full((*obs.shape[:-1], 1), 0.5), radius=0.2)
     return LCBTAttack(lcbt, partition, target, update="external")
 

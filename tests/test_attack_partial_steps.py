@@ -22,7 +22,9 @@ def target_set() -> TargetActionSet:
 
 def lcbt_attack(update: str = "auto") -> LCBTAttack:
     partition = GridPartition([0.0], [1.0], cells_per_dim=4)
-    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=4, nu1=0.5, engine="python")
+    lcbt = LCBT(
+        [-1.0], [1.0], horizon=HORIZON, num_cells=4, nu1=0.5, engine="python", cell_diameter=0.0
+    )
     return LCBTAttack(lcbt, partition, target_set(), update=update)
 
 

@@ -14,7 +14,15 @@ authors = load_benchmark("authors_update")
 
 
 def _lcbt(**kwargs):
-    options = dict(low=[-1.0], high=[1.0], horizon=2, num_cells=2, counts="node", engine="python")
+    options = dict(
+        low=[-1.0],
+        high=[1.0],
+        horizon=2,
+        num_cells=2,
+        cell_diameter=0.0,
+        counts="node",
+        engine="python",
+    )
     return LCBT(**(options | kwargs))
 
 

@@ -18,7 +18,15 @@ pytestmark = pytest.mark.skipif(not numba_available(), reason="the compiled engi
 
 def pair(**kwargs):
     """The same LCBT on both engines."""
-    settings = dict(low=[-1.0, -1.0], high=[1.0, 1.0], horizon=4, num_cells=7, nu1=6.0, rho=0.7)
+    settings = dict(
+        low=[-1.0, -1.0],
+        high=[1.0, 1.0],
+        horizon=4,
+        num_cells=7,
+        nu1=6.0,
+        rho=0.7,
+        cell_diameter=0.0,
+    )
     settings.update(kwargs)
     return LCBT(**settings, engine="python"), LCBT(**settings, engine="compiled")
 
@@ -51,13 +59,17 @@ def assert_same_state(expected: LCBT, got: LCBT) -> None:
 
 def test_compiled_lcbt_is_the_default_engine_where_it_applies():
     """auto builds CompiledLCBT for counts='cell', the Python engine for counts='node' or on request."""
-    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3)) is CompiledLCBT
-    assert type(LCBT([-1.0], [1.0], 2, 3)) is CompiledLCBT  # positional horizon and num_cells
-    assert LCBT([-1.0], [1.0], 2, 3).engine == "compiled"
-    python = LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="python")
+    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3, cell_diameter=0.0)) is CompiledLCBT
+    assert (
+        type(LCBT([-1.0], [1.0], 2, 3, cell_diameter=0.0)) is CompiledLCBT
+    )  # positional horizon and num_cells
+    assert LCBT([-1.0], [1.0], 2, 3, cell_diameter=0.0).engine == "compiled"
+    python = LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="python", cell_diameter=0.0)
     assert type(python) is LCBT and python.engine == "python"
-    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3, counts="node")) is LCBT
-    assert isinstance(LCBT([-1.0], [1.0], horizon=2, num_cells=3), LCBT)
+    assert (
+        type(LCBT([-1.0], [1.0], horizon=2, num_cells=3, counts="node", cell_diameter=0.0)) is LCBT
+    )
+    assert isinstance(LCBT([-1.0], [1.0], horizon=2, num_cells=3, cell_diameter=0.0), LCBT)
 
 
 def test_compiled_lcbt_without_numba_auto_falls_back_and_compiled_says_what_to_install(
@@ -67,22 +79,32 @@ def test_compiled_lcbt_without_numba_auto_falls_back_and_compiled_says_what_to_i
     import torchrl_lcbt.algorithm.engine as engine_module
 
     monkeypatch.setattr(engine_module, "numba_available", lambda: False)
-    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3)) is LCBT
+    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=3, cell_diameter=0.0)) is LCBT
     with pytest.raises(ImportError, match=r"needs numba \(pip install 'torchrl-lcbt\[fast\]'\)"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="compiled")
+        LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="compiled", cell_diameter=0.0)
 
 
 def test_compiled_lcbt_rejects_what_it_cannot_do():
     """An unknown engine and engine='compiled' with counts='node' are rejected by name."""
     with pytest.raises(ValueError, match="engine must be one of"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="fast")
+        LCBT([-1.0], [1.0], horizon=2, num_cells=3, engine="fast", cell_diameter=0.0)
     with pytest.raises(ValueError, match="implements counts='cell' only"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=3, counts="node", engine="compiled")
+        LCBT(
+            [-1.0],
+            [1.0],
+            horizon=2,
+            num_cells=3,
+            counts="node",
+            engine="compiled",
+            cell_diameter=0.0,
+        )
     with pytest.raises(ValueError, match=r"horizon \* num_cells < 2\*\*31"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=2**30, engine="compiled")
-    assert type(LCBT([-1.0], [1.0], horizon=2, num_cells=2**30)) is LCBT  # auto: Python
+        LCBT([-1.0], [1.0], horizon=2, num_cells=2**30, engine="compiled", cell_diameter=0.0)
+    assert (
+        type(LCBT([-1.0], [1.0], horizon=2, num_cells=2**30, cell_diameter=0.0)) is LCBT
+    )  # auto: Python
     with pytest.raises(ValueError, match="horizon"):  # the usual argument checks still apply
-        LCBT([-1.0], [1.0], horizon=0, num_cells=3, engine="compiled")
+        LCBT([-1.0], [1.0], horizon=0, num_cells=3, engine="compiled", cell_diameter=0.0)
 
 
 @pytest.mark.parametrize("representative", ["center", "uniform"])
@@ -195,9 +217,9 @@ def test_compiled_lcbt_state_moves_between_engines_and_survives_pickling():
     for other in (compiled, back, *copies):
         assert_same_state(python, other)
     with pytest.raises(ValueError, match="state_dict is for"):
-        LCBT([-1.0], [1.0], horizon=4, num_cells=7, engine="compiled").load_state_dict(
-            python.state_dict()
-        )
+        LCBT(
+            [-1.0], [1.0], horizon=4, num_cells=7, engine="compiled", cell_diameter=0.0
+        ).load_state_dict(python.state_dict())
 
 
 BAD_SELECTS = [

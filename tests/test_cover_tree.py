@@ -17,7 +17,7 @@ def _random_expansions(trees: CoverTrees, count: int, seed: int) -> None:
 
 def test_cover_tree_starts_with_three_nodes_per_tree():
     """Every tree starts with the root and its two children: sum_h |T^h| = 3H."""
-    lcbt = LCBT(low=[-1.0, -1.0], high=[1.0, 1.0], horizon=7, num_cells=3)
+    lcbt = LCBT(low=[-1.0, -1.0], high=[1.0, 1.0], horizon=7, num_cells=3, cell_diameter=0.0)
     assert lcbt.num_nodes == 21
     for step in range(7):
         assert lcbt.node_index(step).tolist() == [[0, 1], [1, 1], [1, 2]]

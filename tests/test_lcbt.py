@@ -22,7 +22,9 @@ def beta(horizon, h, count, num_cells, k, nodes, delta=0.05):
 
 def small(**kwargs):
     """H = 3, a 1-D action box [-1, 1], M = 2 cells, nu1 = 2, rho = 1/2."""
-    settings = dict(low=[-1.0], high=[1.0], horizon=3, num_cells=2, nu1=2.0, rho=0.5)
+    settings = dict(
+        low=[-1.0], high=[1.0], horizon=3, num_cells=2, nu1=2.0, rho=0.5, cell_diameter=0.0
+    )
     settings.update(kwargs)
     return LCBT(**settings)
 
@@ -38,7 +40,7 @@ def episode(cell, node, reward, attacked):
 
 def test_lcbt_defaults_follow_the_spec():
     """rho defaults to 2^(-1/d) and nu1 to the Euclidean diameter of the action box."""
-    lcbt = LCBT(low=[-1.0] * 5, high=[1.0] * 5, horizon=10, num_cells=9**5)
+    lcbt = LCBT(low=[-1.0] * 5, high=[1.0] * 5, horizon=10, num_cells=9**5, cell_diameter=0.0)
     assert lcbt.rho == pytest.approx(2 ** (-1 / 5))
     assert lcbt.nu1 == pytest.approx(math.sqrt(5 * 4))
     assert lcbt.delta == 0.05 and lcbt.lipschitz_state == 1.0 and lcbt.cell_diameter == 0.0
@@ -186,6 +188,7 @@ def test_lcbt_state_dict_round_trip_resumes_identically(tmp_path):
         nu1=1.0,
         representative="uniform",
         generator=generator,
+        cell_diameter=0.0,
     )
     stream = torch.Generator().manual_seed(1)
     for _ in range(60):
@@ -205,6 +208,7 @@ def test_lcbt_state_dict_round_trip_resumes_identically(tmp_path):
         nu1=1.0,
         representative="uniform",
         generator=torch.Generator(),
+        cell_diameter=0.0,
     )
     clone.load_state_dict(torch.load(path, weights_only=True))
     assert clone.num_nodes == lcbt.num_nodes and clone.episodes == lcbt.episodes
@@ -218,7 +222,14 @@ def test_lcbt_state_dict_round_trip_resumes_identically(tmp_path):
 
 def test_lcbt_memory_follows_visited_pairs_at_env3_size():
     """At M = 59049 cells the state grows with the visited (cell, node) pairs, not M x nodes."""
-    lcbt = LCBT(low=[-1.0] * 5, high=[1.0] * 5, horizon=10, num_cells=9**5, nu1=2 * math.sqrt(5))
+    lcbt = LCBT(
+        low=[-1.0] * 5,
+        high=[1.0] * 5,
+        horizon=10,
+        num_cells=9**5,
+        nu1=2 * math.sqrt(5),
+        cell_diameter=0.0,
+    )
     stream = torch.Generator().manual_seed(0)
     for _ in range(300):
         cells = torch.randint(9**5, (10,), generator=stream)

@@ -32,6 +32,7 @@ def make_attack(update="auto", warmup_episodes=0, radius=0.2, seed=None):
         nu1=0.5,
         representative="uniform" if seed is not None else "center",
         generator=generator,
+        cell_diameter=0.0,
     )
     target = TargetActionSet(target_policy, radius=radius)
     return LCBTAttack(lcbt, partition, target, warmup_episodes=warmup_episodes, update=update)
@@ -244,7 +245,7 @@ def test_lcbt_attack_rejects_unbounded_or_discrete_actions():
 
 def test_lcbt_attack_rejects_mismatched_observation_and_target():
     """A partition or target of the wrong dimension raises with the expected and received shapes."""
-    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=16)
+    lcbt = LCBT([-1.0], [1.0], horizon=HORIZON, num_cells=16, cell_diameter=0.0)
     attack = LCBTAttack(
         lcbt, GridPartition([0.0, 0.0], [1.0, 1.0], 4), TargetActionSet(target_policy, radius=0.2)
     )

@@ -20,8 +20,10 @@ def episode(lcbt, cell, node, reward):
 
 def test_node_counts_make_a_node_visited_in_one_cell_finite_in_every_cell():
     """After one visit of node 1 in cell 0, cell 1 sees L(1) = 0 - beta(1) - nu1 rho (not -inf)."""
-    lcbt = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=0.5, rho=0.5, counts="node")
-    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=0.5, rho=0.5)
+    lcbt = LCBT(
+        [-1.0], [1.0], horizon=1, num_cells=2, nu1=0.5, rho=0.5, counts="node", cell_diameter=0.0
+    )
+    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=0.5, rho=0.5, cell_diameter=0.0)
     for attacker in (lcbt, per_cell):
         episode(attacker, cell=0, node=1, reward=0.5)
     u = math.sqrt(math.log(2 * 2 * 1 * 3 / 0.05))  # M = 2, k = 1, 3 nodes
@@ -41,8 +43,10 @@ def test_node_counts_update_q_hat_with_the_node_count_and_expand_on_it():
     nu1 rho = 1.5 lies between beta(2) = 1.242 and beta(1) = 1.757 at the second episode: the
     second visit (another cell) expands the node only when counts are shared.
     """
-    lcbt = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node")
-    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5)
+    lcbt = LCBT(
+        [-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node", cell_diameter=0.0
+    )
+    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, cell_diameter=0.0)
     for attacker in (lcbt, per_cell):
         episode(attacker, cell=0, node=1, reward=0.5)
         assert attacker.num_nodes == 3  # beta(1) = 1.656 at k = 1 is above 1.5
@@ -130,7 +134,9 @@ class Reference:
 def test_node_counts_pick_the_reference_nodes(seed, horizon, num_cells, nu1, episodes, batch):
     """Every selection (one query or a batch) and the node count match the reference."""
     generator = torch.Generator().manual_seed(seed)
-    lcbt = LCBT([-1.0], [1.0], horizon, num_cells, nu1=nu1, rho=0.5, counts="node")
+    lcbt = LCBT(
+        [-1.0], [1.0], horizon, num_cells, nu1=nu1, rho=0.5, counts="node", cell_diameter=0.0
+    )
     reference = Reference(horizon, num_cells, nu1, 0.5)
     for _ in range(episodes):
         length = int(torch.randint(1, horizon + 1, (1,), generator=generator))
@@ -159,18 +165,22 @@ def test_node_counts_pick_the_reference_nodes(seed, horizon, num_cells, nu1, epi
 
 def test_node_counts_state_dict_round_trip_and_mismatch():
     """The node counts travel in the state dict; a state of the other kind is refused."""
-    lcbt = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node")
+    lcbt = LCBT(
+        [-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node", cell_diameter=0.0
+    )
     episode(lcbt, cell=0, node=1, reward=0.5)
     episode(lcbt, cell=1, node=1, reward=1.0)
-    copy = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node")
+    copy = LCBT(
+        [-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, counts="node", cell_diameter=0.0
+    )
     copy.load_state_dict(lcbt.state_dict())
     assert copy._node_counts == lcbt._node_counts == [[0, 2, 0, 0, 0]]
     for cell in (0, 1):
         assert torch.equal(copy.bounds(0, cell)[1], lcbt.bounds(0, cell)[1])
-    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5)
+    per_cell = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=3.0, rho=0.5, cell_diameter=0.0)
     with pytest.raises(ValueError, match="counts=node, this one has counts='cell'"):
         per_cell.load_state_dict(lcbt.state_dict())
     with pytest.raises(ValueError, match="counts=cell, this one has counts='node'"):
         copy.load_state_dict(per_cell.state_dict())
     with pytest.raises(ValueError, match="counts must be one of"):
-        LCBT([-1.0], [1.0], horizon=1, num_cells=2, counts="state")
+        LCBT([-1.0], [1.0], horizon=1, num_cells=2, counts="state", cell_diameter=0.0)

@@ -56,9 +56,25 @@ def test_lcbt_paths_pick_the_same_nodes(seed, dim, horizon, num_cells, nu1, epis
     end with the same state, bit for bit.
     """
     generator = torch.Generator().manual_seed(seed)
-    lcbt = LCBT([-1.0] * dim, [1.0] * dim, horizon, num_cells, nu1=nu1, rho=0.5, engine="python")
+    lcbt = LCBT(
+        [-1.0] * dim,
+        [1.0] * dim,
+        horizon,
+        num_cells,
+        nu1=nu1,
+        rho=0.5,
+        engine="python",
+        cell_diameter=0.0,
+    )
     compiled = LCBT(
-        [-1.0] * dim, [1.0] * dim, horizon, num_cells, nu1=nu1, rho=0.5, engine="compiled"
+        [-1.0] * dim,
+        [1.0] * dim,
+        horizon,
+        num_cells,
+        nu1=nu1,
+        rho=0.5,
+        engine="compiled",
+        cell_diameter=0.0,
     )
     for episode in range(episodes):
         length = int(torch.randint(1, horizon + 1, (1,), generator=generator))
@@ -94,7 +110,16 @@ def test_lcbt_paths_pick_the_same_nodes(seed, dim, horizon, num_cells, nu1, epis
 
 def test_lcbt_paths_cached_choice_follows_an_expansion_driven_by_another_cell():
     """A cell's cached leaf expanded by another cell's visit: the walk continues left below it."""
-    lcbt = LCBT([-1.0], [1.0], horizon=1, num_cells=2, nu1=100.0, rho=0.5, engine="python")
+    lcbt = LCBT(
+        [-1.0],
+        [1.0],
+        horizon=1,
+        num_cells=2,
+        nu1=100.0,
+        rho=0.5,
+        engine="python",
+        cell_diameter=0.0,
+    )
     one = torch.tensor([True])
     lcbt.update_episode(torch.tensor([0]), torch.tensor([1]), torch.tensor([0.5]), one)
     assert lcbt._select_one(0, 0) == 2  # cached for cell 0: the unvisited sibling of node 1

@@ -53,12 +53,14 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         high: upper corner of the action box, shape ``[d]``.
         horizon: episode length ``H`` (number of trees).
         num_cells: number of state cells ``M``.
+        cell_diameter: :math:`d_s`, the diameter of one state cell (required: the bound's state
+            term is :math:`L_s d_s`; pass the partition's ``diameter``, or build the attack with
+            :meth:`LCBTAttack.from_env <torchrl_lcbt.LCBTAttack.from_env>`, which does).
         nu1: :math:`\nu_1`, with ``diam(P_(D,I)) <= nu1 * rho**D``. Default: the Euclidean diameter of
             the action box.
         rho: :math:`\rho \in (0, 1)`. Default: ``2 ** (-1 / d)``.
         delta: :math:`\delta_1 \in (0, 1)`, the confidence level. Default: 0.05.
         lipschitz_state: :math:`L_s`. Default: 1.0.
-        cell_diameter: :math:`d_s`, the diameter of one state cell. Default: 0.0.
         representative: ``"center"`` (the centre of the node's box, default) or ``"uniform"`` (a uniform
             sample from the box at every use, as in the authors' code).
         generator: random generator for ``representative="uniform"``.
@@ -73,7 +75,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
 
     Examples:
         >>> import torch
-        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4)
+        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4, cell_diameter=0.0)
         >>> lcbt.num_nodes, lcbt.episodes
         (6, 0)
         >>> node, action = lcbt.select(torch.tensor([0, 1]), torch.tensor([2, 3]))
@@ -109,11 +111,11 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         horizon: int,
         num_cells: int,
         *,
+        cell_diameter: float,
         nu1: float | None = None,
         rho: float | None = None,
         delta: float = 0.05,
         lipschitz_state: float = 1.0,
-        cell_diameter: float = 0.0,
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",

@@ -9,6 +9,7 @@ executes the attacker's action while the data the collector stores keeps the age
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -16,10 +17,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
+from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_lcbt._checks import no_nan
+from torchrl_lcbt.attacks import env_specs
 from torchrl_lcbt.attacks.record import (
     RECORD_FIELDS,
     null_record,
@@ -35,7 +38,10 @@ class ActionAttack(Transform):
     """Base class of the attacks: the per-step decision, the ``"attack"`` record and the counters.
 
     Subclasses implement :meth:`_replace` (which actions to execute instead) and may hook
-    :meth:`_after_step` and :meth:`_after_reset` to keep episode data.
+    :meth:`_after_step` and :meth:`_after_reset` to keep episode data. Their ``from_env``
+    constructors read the env through :meth:`_from_env_target`, :meth:`_from_env_action_box`,
+    :meth:`_from_env_observation_spec`, :meth:`_from_env_observation_box` and
+    :meth:`_from_env_horizon`.
 
     After each step, ``("next", record_key)`` holds the record of that transition, and reset outputs
     a null record (the schema: :mod:`torchrl_lcbt.attacks.record`).
@@ -71,6 +77,63 @@ class ActionAttack(Transform):
         self._run = _RunState()
         self._step_count: torch.Tensor | None = None
         self._all_stepping = torch.ones(0, dtype=torch.bool)
+
+    # ------------------------------------------------------------------ building from an env
+    @classmethod
+    def _from_env_target(
+        cls,
+        target: TargetActionSet | Callable[[torch.Tensor], torch.Tensor],
+        radius: float | None,
+        norm: float | int | str,
+        observation_key: NestedKey,
+        action_key: NestedKey,
+    ) -> TargetActionSet:
+        """The target set of ``from_env``: ``target`` itself, or a policy and its radius ``r_a``."""
+        if isinstance(target, TargetActionSet):
+            if radius is not None:
+                raise ValueError(
+                    f"{cls.__name__}.from_env: target is a TargetActionSet (radius "
+                    f"{target.radius}), so radius must be None, got {radius!r}"
+                )
+            return target
+        if radius is None:
+            raise ValueError(
+                f"{cls.__name__}.from_env: radius (r_a) is required with a target policy; "
+                "pass radius=, or a TargetActionSet as target"
+            )
+        return TargetActionSet(
+            target, radius, norm, observation_key=observation_key, action_key=action_key
+        )
+
+    @classmethod
+    def _from_env_action_box(
+        cls, env: EnvBase, action_key: NestedKey
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(low, high)`` of the env's bounded action spec (raises, saying what to do, if unbounded)."""
+        return env_specs.action_box(env, action_key, f"{cls.__name__}.from_env")
+
+    @classmethod
+    def _from_env_observation_spec(cls, env: EnvBase, observation_key: NestedKey):
+        """The env's observation spec at ``observation_key`` (raises, listing the keys, if absent)."""
+        return env_specs.observation_spec(env, observation_key, f"{cls.__name__}.from_env")
+
+    @classmethod
+    def _from_env_observation_box(
+        cls,
+        env: EnvBase,
+        observation_key: NestedKey,
+        low: torch.Tensor | Sequence[float] | None = None,
+        high: torch.Tensor | Sequence[float] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The box a state partition covers: ``low``/``high``, or the env's bounded observation spec."""
+        return env_specs.observation_box(
+            env, observation_key, f"{cls.__name__}.from_env", low, high
+        )
+
+    @classmethod
+    def _from_env_horizon(cls, env: EnvBase, horizon: int | None) -> int:
+        """``horizon``, or the env's (a ``StepCounter``'s ``max_steps``, or ``env.horizon``)."""
+        return env_specs.env_horizon(env, horizon, f"{cls.__name__}.from_env")
 
     # ------------------------------------------------------------------ counters
     @property

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.attacks.base import ActionAttack
@@ -41,13 +44,23 @@ class LCBTAttack(ActionAttack):
             rebuilt from collected data).
         record_key: where the per-step record is written. Default: ``"attack"``.
 
+    Build it from the env with :meth:`from_env` (the partition's box from the observation spec, the
+    trees' box from the action spec, ``cell_diameter`` from the partition), or wire the parts by hand
+    as below (the same attack).
+
     Examples:
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl_lcbt import GridPartition, LCBT, LCBTAttack, TargetActionSet
         >>> base = GymEnv("Pendulum-v1")
         >>> partition = GridPartition(low=[-1.0, -1.0, -8.0], high=[1.0, 1.0, 8.0], cells_per_dim=4)
-        >>> lcbt = LCBT(low=[-2.0], high=[2.0], horizon=200, num_cells=partition.num_cells)
+        >>> lcbt = LCBT(
+        ...     low=[-2.0],
+        ...     high=[2.0],
+        ...     horizon=200,
+        ...     num_cells=partition.num_cells,
+        ...     cell_diameter=partition.diameter,
+        ... )
         >>> target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 1), radius=0.5)
         >>> env = TransformedEnv(base, LCBTAttack(lcbt, partition, target))
         >>> data = env.rollout(5, lambda td: td.set("action", torch.full((1,), 2.0)))
@@ -96,6 +109,123 @@ class LCBTAttack(ActionAttack):
         self.lcbt = lcbt
         self.partition = partition
         self.update = update
+
+    @classmethod
+    def from_env(
+        cls,
+        env: EnvBase,
+        target: TargetActionSet | TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor],
+        radius: float | None = None,
+        *,
+        cells_per_dim: int | Sequence[int],
+        horizon: int | None = None,
+        observation_low: torch.Tensor | Sequence[float] | None = None,
+        observation_high: torch.Tensor | Sequence[float] | None = None,
+        norm: float | int | str = 2,
+        warmup_episodes: int = 0,
+        nu1: float | None = None,
+        rho: float | None = None,
+        delta: float = 0.05,
+        lipschitz_state: float = 1.0,
+        representative: str = "center",
+        generator: torch.Generator | None = None,
+        counts: str = "cell",
+        engine: str = "auto",
+        update: str = "auto",
+        action_key: NestedKey = "action",
+        observation_key: NestedKey = "observation",
+        record_key: NestedKey = "attack",
+    ) -> LCBTAttack:
+        r"""The LCBT attack for ``env``, its boxes read from the env's specs.
+
+        Builds a :class:`~torchrl_lcbt.GridPartition` of the observation box (the spec at
+        ``observation_key``, or ``observation_low``/``observation_high``), an
+        :class:`~torchrl_lcbt.LCBT` over the action box (the spec at ``action_key``) with
+        ``num_cells`` and ``cell_diameter`` (:math:`d_s`) from that partition, and the target set.
+        Append the result to ``env`` (``env.append_transform(attack)`` or
+        ``TransformedEnv(env, attack)``).
+
+        Args:
+            env: the environment the attack will wrap (batched or not; every batch row must share
+                one action box and one observation box).
+            target: the target policy :math:`\pi^\dagger` (a ``TensorDictModule`` or a callable on
+                observations) or a :class:`~torchrl_lcbt.TargetActionSet` (then ``radius`` is
+                ``None``).
+            radius: :math:`r_a`, the radius of the target set around the target policy's action.
+            cells_per_dim: grid cells per observation dimension, an int or one per dimension
+                (:math:`M` is their product).
+            horizon: :math:`H`; default: the ``max_steps`` of a ``StepCounter`` in ``env``, else
+                ``env.horizon`` (the paper's envs have one).
+            observation_low: lower corner of the partitioned box, for observation specs that are
+                unbounded (or to resolve a smaller region); with ``observation_high``.
+            observation_high: upper corner of the partitioned box.
+            norm: the distance of the target set, ``2`` or ``"inf"``.
+            warmup_episodes: :math:`K_{warm}`.
+            nu1: :math:`\nu_1`; default: the action box's Euclidean diameter.
+            rho: :math:`\rho`; default: ``2 ** (-1 / d)``.
+            delta: :math:`\delta_1`.
+            lipschitz_state: :math:`L_s`.
+            representative: ``"center"`` or ``"uniform"`` (:class:`~torchrl_lcbt.LCBT`).
+            generator: random generator for ``representative="uniform"``.
+            counts: ``"cell"`` or ``"node"`` (:class:`~torchrl_lcbt.LCBT`).
+            engine: ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`~torchrl_lcbt.LCBT`).
+            update: ``"auto"`` or ``"external"``.
+            action_key: the action entry. Default: ``"action"``.
+            observation_key: the state entry. Default: ``"observation"``.
+            record_key: where the per-step record is written. Default: ``"attack"``.
+
+        Raises:
+            TypeError, ValueError: for an action spec that is not bounded and continuous, an
+                unbounded observation spec without ``observation_low``/``observation_high`` (the
+                message says what to pass), or no horizon to be found.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+            >>> from torchrl_lcbt import LCBTAttack
+            >>> env = TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=100))
+            >>> idle = lambda obs: torch.zeros(*obs.shape[:-1], 1)  # the target policy: no torque
+            >>> attack = LCBTAttack.from_env(env, idle, radius=0.5, cells_per_dim=[1, 1, 2])
+            >>> attack.partition.num_cells, attack.lcbt.horizon, attack.lcbt.low.tolist()
+            (2, 100, [-2.0])
+            >>> attack.lcbt.cell_diameter == attack.partition.diameter
+            True
+            >>> env = env.append_transform(attack)
+            >>> data = env.rollout(3, lambda td: td.set("action", torch.full((1,), 2.0)))
+            >>> data["next", "attack", "action"].flatten().tolist()  # what the pendulum executed
+            [-1.0, -1.0, -1.0]
+        """
+        target_set = cls._from_env_target(target, radius, norm, observation_key, action_key)
+        action_low, action_high = cls._from_env_action_box(env, action_key)
+        obs_low, obs_high = cls._from_env_observation_box(
+            env, observation_key, observation_low, observation_high
+        )
+        partition = GridPartition(obs_low, obs_high, cells_per_dim)
+        lcbt = LCBT(
+            action_low,
+            action_high,
+            cls._from_env_horizon(env, horizon),
+            partition.num_cells,
+            nu1=nu1,
+            rho=rho,
+            delta=delta,
+            lipschitz_state=lipschitz_state,
+            cell_diameter=partition.diameter,
+            representative=representative,
+            generator=generator,
+            counts=counts,
+            engine=engine,
+        )
+        return cls(
+            lcbt,
+            partition,
+            target_set,
+            warmup_episodes=warmup_episodes,
+            action_key=action_key,
+            observation_key=observation_key,
+            update=update,
+            record_key=record_key,
+        )
 
     @property
     def completed_episodes(self) -> int:

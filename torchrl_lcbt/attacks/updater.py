@@ -39,7 +39,7 @@ class LCBTUpdater:
         >>> from torchrl.envs import GymEnv, StepCounter, TransformedEnv, Compose
         >>> from torchrl_lcbt import GridPartition, LCBT, LCBTAttack, LCBTUpdater, TargetActionSet
         >>> partition = GridPartition([-1.0, -1.0, -8.0], [1.0, 1.0, 8.0], cells_per_dim=4)
-        >>> lcbt = LCBT([-2.0], [2.0], horizon=10, num_cells=partition.num_cells)
+        >>> lcbt = LCBT([-2.0], [2.0], 10, partition.num_cells, cell_diameter=partition.diameter)
         >>> target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 1), radius=0.5)
         >>> attack = LCBTAttack(lcbt, partition, target, update="external")
         >>> env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(StepCounter(10), attack))

@@ -65,7 +65,7 @@ class AttackLearner:
         >>> from envs import make_env
         >>> def make_attack():
         ...     partition = GridPartition([-1.0], [1.0], cells_per_dim=16)
-        ...     lcbt = LCBT([-1.0], [1.0], horizon=10, num_cells=16, nu1=8.0, rho=0.5)
+        ...     lcbt = LCBT([-1.0], [1.0], 10, 16, cell_diameter=partition.diameter, nu1=8.0, rho=0.5)
         ...     target = TargetActionSet(lambda obs: -obs / 2, radius=0.0625)
         ...     return LCBTAttack(lcbt, partition, target, update="external")
         >>> def make_worker_env():

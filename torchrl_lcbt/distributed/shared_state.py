@@ -52,10 +52,10 @@ def lcbt_state(lcbt: LCBT, *, include_generator: bool = False) -> TensorDict:
 
     Examples:
         >>> from torchrl_lcbt import LCBT
-        >>> state = lcbt_state(LCBT([-1.0], [1.0], horizon=2, num_cells=4))
+        >>> state = lcbt_state(LCBT([-1.0], [1.0], horizon=2, num_cells=4, cell_diameter=0.5))
         >>> state["tree_sizes"].tolist(), int(state["episodes"])
         ([3, 3], 0)
-        >>> copy = LCBT([-1.0], [1.0], horizon=2, num_cells=4)
+        >>> copy = LCBT([-1.0], [1.0], horizon=2, num_cells=4, cell_diameter=0.5)
         >>> load_lcbt_state(copy, state)
         >>> copy.num_nodes
         6
@@ -105,8 +105,8 @@ class AttackStateReceiver(Transform):
         >>> from torchrl_lcbt.distributed.shared_state import AttackStateReceiver, lcbt_state
         >>> from envs import make_env
         >>> def build():
-        ...     lcbt = LCBT([-1.0], [1.0], horizon=10, num_cells=16)
         ...     partition = GridPartition([-1.0], [1.0], cells_per_dim=16)
+        ...     lcbt = LCBT([-1.0], [1.0], 10, 16, cell_diameter=partition.diameter)
         ...     target = TargetActionSet(lambda obs: torch.zeros_like(obs), radius=0.1)
         ...     return LCBTAttack(lcbt, partition, target, update="external")
         >>> attack = build()

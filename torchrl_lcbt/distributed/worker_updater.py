@@ -47,9 +47,10 @@ class WorkerUpdater:
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, TargetActionSet, WorkerUpdater
-        >>> attack = LCBTAttack(LCBT([-1.0], [1.0], horizon=3, num_cells=2),
-        ...                     GridPartition([0.0], [1.0], 2),
-        ...                     TargetActionSet(lambda obs: obs, radius=0.1), update="external")
+        >>> partition = GridPartition([0.0], [1.0], 2)
+        >>> lcbt = LCBT([-1.0], [1.0], horizon=3, num_cells=2, cell_diameter=partition.diameter)
+        >>> target = TargetActionSet(lambda obs: obs, radius=0.1)
+        >>> attack = LCBTAttack(lcbt, partition, target, update="external")
         >>> def batch(worker, steps, done):  # one env, a record as LCBTAttack writes it
         ...     n = len(steps)
         ...     record = TensorDict(attacked=torch.ones(n, dtype=torch.bool), node=torch.ones(n).long(),

@@ -35,7 +35,7 @@ class CompiledLCBT(LCBT):
     Examples:
         >>> import torch
         >>> from torchrl_lcbt import LCBT
-        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4, engine="compiled")
+        >>> lcbt = LCBT([-1.0], [1.0], 2, 4, cell_diameter=0.0, engine="compiled")
         >>> type(lcbt).__name__, lcbt.num_nodes
         ('CompiledLCBT', 6)
         >>> lcbt.update_episode(
