@@ -7,8 +7,11 @@ exclude_docs: |
   hooks/
 hooks:
   - docs/hooks/api_source.py
+  - docs/hooks/mathjax.py
 theme:
   name: material
+  # No web fonts: the site loads nothing from outside (the system fonts are used).
+  font: false
   features:
     - navigation.sections
     - content.code.copy
@@ -22,8 +25,16 @@ markdown_extensions:
       generic: true
   - pymdownx.highlight
   - pymdownx.superfences
+  # The tutorial's code is included from docs/examples/ (the file the test suite runs).
+  - pymdownx.snippets:
+      base_path: [docs/examples]
+      check_paths: true
+extra_css:
+  - stylesheets/extra.css
+# MathJax ships with the site (docs/hooks/mathjax.py): no CDN.
 extra_javascript:
-  - https://unpkg.com/mathjax@3/es5/tex-mml-chtml.js
+  - javascripts/mathjax.js
+  - assets/mathjax/tex-mml-chtml.js
 plugins:
   - search
   - mkdocstrings:
@@ -34,6 +45,9 @@ plugins:
           paths: [build/api-src]
           options:
             docstring_style: google
+            # Sphinx roles and math of the docstrings as links and MathJax (docs/hooks/sphinx_roles.py).
+            extensions:
+              - docs/hooks/sphinx_roles.py:SphinxRoles
             show_source: false
             show_root_heading: true
             members_order: source
