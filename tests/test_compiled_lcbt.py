@@ -203,6 +203,7 @@ def test_compiled_lcbt_state_moves_between_engines_and_survives_pickling():
     copies = [pickle.loads(pickle.dumps(compiled)), copy.deepcopy(compiled)]
     back = LCBT(
         **dict(low=[-1.0, -1.0], high=[1.0, 1.0], horizon=4, num_cells=7, nu1=6.0, rho=0.7),
+        cell_diameter=0.0,
         engine="python",
     )
     back.load_state_dict(compiled.state_dict())

@@ -60,14 +60,12 @@ class SphinxRoles(griffe.Extension):
         if titled:
             title, target = titled["title"], titled["target"]
         else:
-            target = body
-            title = None
-        short = target.startswith("~")
+            short = body.startswith("~")
+            target = body.lstrip("~")
+            title = target.rsplit(".", 1)[-1] if short else target.lstrip(".")
+            if role in ("meth", "func"):
+                title += "()"
         target = target.lstrip("~")
-        if title is None:
-            title = target.rsplit(".", 1)[-1] if short else target
-        if role in ("meth", "func") and not title.endswith(")"):
-            title += "()"
         path = self.resolve(target, context)
         code = f"<code>{html.escape(title)}</code>"
         if path is None:
@@ -78,7 +76,10 @@ class SphinxRoles(griffe.Extension):
         """The path of the object ``target`` names, seen from ``context``, or ``None``."""
         candidates = []
         if target.startswith("."):
+            # As a relative import: one dot is the package of the docstring's module.
             package = context.module
+            if not package.is_package and package.parent is not None:
+                package = package.parent
             name = target.lstrip(".")
             for _ in range(len(target) - len(name) - 1):
                 package = package.parent or package
