@@ -48,10 +48,10 @@ def test_docs_hooks_roles_become_links_and_math(tmp_path):
     (package / "__init__.py").write_text('"""The package."""\nfrom pkg.core import Tree\n')
     (package / "core.py").write_text(
         '"""Core.\n\nSee :class:`Tree` and :func:`~pkg.core.grow`, :meth:`the walk <Tree.walk>`,\n'
-        ':mod:`.core`, :class:`nowhere.Thing`; :math:`\\\\rho^D` and\n\n'
-        ".. math::\n\n    L = \\\\hat Q - \\\\beta\n\nafter.\n\"\"\"\n\n\n"
-        "class Tree:\n    \"\"\"A tree (:attr:`size`).\"\"\"\n\n    size = 1\n\n"
-        "    def walk(self):\n        \"\"\"Walks.\"\"\"\n\n\ndef grow():\n    \"\"\"Grows.\"\"\"\n"
+        ":mod:`.core`, :class:`nowhere.Thing`; :math:`\\\\rho^D` and\n\n"
+        '.. math::\n\n    L = \\\\hat Q - \\\\beta\n\nafter.\n"""\n\n\n'
+        'class Tree:\n    """A tree (:attr:`size`)."""\n\n    size = 1\n\n'
+        '    def walk(self):\n        """Walks."""\n\n\ndef grow():\n    """Grows."""\n'
     )
     loaded = _load(tmp_path, "pkg")
     text = loaded["core"].docstring.value

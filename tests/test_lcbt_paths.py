@@ -56,26 +56,10 @@ def test_lcbt_paths_pick_the_same_nodes(seed, dim, horizon, num_cells, nu1, epis
     end with the same state, bit for bit.
     """
     generator = torch.Generator().manual_seed(seed)
-    lcbt = LCBT(
-        [-1.0] * dim,
-        [1.0] * dim,
-        horizon,
-        num_cells,
-        nu1=nu1,
-        rho=0.5,
-        engine="python",
-        cell_diameter=0.0,
-    )
-    compiled = LCBT(
-        [-1.0] * dim,
-        [1.0] * dim,
-        horizon,
-        num_cells,
-        nu1=nu1,
-        rho=0.5,
-        engine="compiled",
-        cell_diameter=0.0,
-    )
+    box = ([-1.0] * dim, [1.0] * dim, horizon, num_cells)
+    options = dict(nu1=nu1, rho=0.5, cell_diameter=0.0)
+    lcbt = LCBT(*box, **options, engine="python")
+    compiled = LCBT(*box, **options, engine="compiled")
     for episode in range(episodes):
         length = int(torch.randint(1, horizon + 1, (1,), generator=generator))
         cells = torch.randint(num_cells, (length,), generator=generator)
