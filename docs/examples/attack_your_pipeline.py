@@ -56,11 +56,11 @@ def make_attack(env: TransformedEnv) -> LCBTAttack:
 
 
 # --8<-- [start:agent]
-from tensordict.nn import TensorDictSequential  # noqa: E402
-from torchrl.collectors import Collector  # noqa: E402
-from torchrl.data import LazyTensorStorage, ReplayBuffer  # noqa: E402
-from torchrl.modules import MLP, Actor, AdditiveGaussianModule, ValueOperator  # noqa: E402
-from torchrl.objectives import DDPGLoss, SoftUpdate  # noqa: E402
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.modules import MLP, Actor, AdditiveGaussianModule, ValueOperator
+from torchrl.objectives import DDPGLoss, SoftUpdate
 
 
 def make_agent(env: TransformedEnv, frames: int):
@@ -93,7 +93,7 @@ def train(
     random_frames: int = 500,
     progress: bool = True,
 ):
-    """Trains DDPG for ``frames`` steps on the (attacked) Pendulum; returns the curves and totals."""
+    """Trains DDPG for ``frames`` steps on the (attacked) slider; returns the curves and totals."""
     torch.manual_seed(seed)
     env = make_env(seed)
     transform = make_attack(env) if attack else None
