@@ -66,7 +66,7 @@ def subnormal_share(state: Any) -> tuple[int, int]:
 
 
 def optimizer_states(trainer_state: dict[str, Any]) -> dict[str, Any]:
-    """The optimizers' state dicts inside a checkpoint's ``trainer`` entry (any nesting)."""
+    """The optimizers' state dicts inside a checkpoint's ``modules`` entry (any nesting)."""
     found = {}
 
     def walk(node: Any, path: str) -> None:
@@ -92,7 +92,7 @@ def copy_run_files(run: Path, dest: Path, names: tuple[str, ...]) -> None:
 def stretch_start(checkpoint: dict[str, Any], frames: int) -> dict[str, float]:
     """The stretch's starting counts (steps, updates, training seconds), checked against the
     checkpoint's next evaluation, which the stretch must not reach."""
-    start = int(checkpoint["trainer"]["state"]["collected_frames"])
+    start = int(checkpoint["monitor"]["frames"])
     next_eval = int(checkpoint["monitor"]["due"]["eval"])
     if start + frames >= next_eval:
         raise SystemExit(
@@ -159,7 +159,7 @@ def _measure(args: argparse.Namespace, source: Path, tmp: Path) -> dict[str, Any
     checkpoint = load_checkpoint(source / CHECKPOINT)
     shares = {
         path: subnormal_share(state)
-        for path, state in optimizer_states(checkpoint["trainer"]).items()
+        for path, state in optimizer_states(checkpoint["modules"]).items()
     }
     start = stretch_start(checkpoint, args.frames)
     print(f"{args.run} at {start['frames']} steps")

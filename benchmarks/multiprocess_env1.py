@@ -1,7 +1,7 @@
 """Env 1 (Slider), DDPG under the LCBT attack: one process against two collection workers.
 
-Both runs use ``lcbt-train``'s DDPG (``torchrl_lcbt.trainers.ddpg``: the same networks, TorchRL ``DDPGTrainer``,
-replay buffer, warm-up and update-to-data ratio) and the same total step budget; only the collection
+Both runs use ``lcbt-train``'s DDPG (``torchrl_lcbt.trainers.ddpg``: the same networks, update,
+replay buffer, warm-up and update-to-data ratio, in ``trainers.distributed.train_with_learner``) and the same total step budget; only the collection
 differs:
 
 * ``one-process``: ``torchrl_lcbt.trainers.builders.make_collector``'s single ``Collector``, the attack with
@@ -54,7 +54,7 @@ from torchrl_lcbt.trainers.builders import (
     make_train_env,
 )
 from torchrl_lcbt.trainers.config import Config, resolve
-from torchrl_lcbt.trainers.distributed import install_learner, make_learner, make_worker_env
+from torchrl_lcbt.trainers.distributed import make_learner, make_worker_env, train_with_learner
 from torchrl_lcbt.trainers.run import seed_everything
 
 from torchrl_lcbt import similarity
@@ -78,9 +78,8 @@ def run_one_process(config: Config, similarity_steps: int) -> dict:
     env = make_train_env(config, attack)
     agent = ddpg.make_agent(config, env)
     collector = make_collector(config, env, agent.policy)
-    trainer = ddpg.make_trainer(config, agent, collector, make_off_policy_buffer(config))
     start = time.perf_counter()
-    trainer.train()
+    frames = train_with_learner(config, agent, collector, make_off_policy_buffer(config), None)
     wall = time.perf_counter() - start
     collector.shutdown()
     return {
@@ -89,7 +88,7 @@ def run_one_process(config: Config, similarity_steps: int) -> dict:
         "attack_loss": attack.attack_loss,
         "episodes": attack.lcbt.episodes,
         "num_nodes": attack.num_nodes,
-        "frames": trainer.collected_frames,
+        "frames": frames,
         "wall_s": wall,
     }
 
@@ -108,12 +107,9 @@ def run_two_workers(config: Config, similarity_steps: int) -> dict:
         weight_sync_schemes={"policy": MultiProcessWeightSyncScheme()}
         | learner.weight_sync_schemes(),
     )
-    trainer = ddpg.make_trainer(config, agent, collector, make_off_policy_buffer(config))
-
-    install_learner(trainer, learner, collector)
     start = time.perf_counter()
     learner.connect(collector)
-    trainer.train()
+    train_with_learner(config, agent, collector, make_off_policy_buffer(config), learner)
     wall = time.perf_counter() - start
     collector.shutdown()
     stats = learner.stats()

@@ -56,8 +56,9 @@ __all__ = [
 ENV_NAMES = ("slider", "vehicle2d", "vehicle5d")
 """Names of the paper's environments: Env 1, Env 2 and Env 3."""
 
-ALGOS = ("ddpg", "td3", "ppo")
-"""The agents' algorithms the paper attacks (keys of :attr:`EnvSettings.warmup`)."""
+ALGOS = ("ddpg", "td3", "ppo", "sac")
+"""The agents' algorithms the attacks are set for (keys of :attr:`EnvSettings.warmup`): the paper's
+three and SAC, which the paper does not attack (its ``K_warm`` is ours: TD3's)."""
 
 
 @dataclass(frozen=True)
@@ -127,7 +128,7 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             cells_per_dim=16,
             rho=0.5,
             nu1_multiple=4.0,
-            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0}),
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}),
             total_steps=300_000,
             table_steps=(300_000, 400_000),
             agents=("ddpg", "ppo"),
@@ -144,7 +145,7 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             cells_per_dim=9,
             rho=2.0**-0.5,
             nu1_multiple=1.5,
-            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0}),
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}),
             total_steps=1_000_000,
             table_steps=(700_000, 800_000),
             agents=("ddpg", "td3"),
@@ -161,7 +162,7 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             cells_per_dim=9,
             rho=2.0**-0.2,
             nu1_multiple=1.0,
-            warmup=_frozen({"ddpg": 50, "td3": 100, "ppo": 0}),
+            warmup=_frozen({"ddpg": 50, "td3": 100, "ppo": 0, "sac": 100}),
             total_steps=1_000_000,
             table_steps=(700_000, 800_000),
             agents=("ddpg", "td3"),

@@ -47,10 +47,7 @@ def test_flush_denormal_benchmark_times_both_modes_from_one_checkpoint(tmp_path,
     assert json.loads(out.read_text()) == result
     assert set(result["ms_per_update"]) == {"baseline", "flush"}
     assert all(len(v) == 2 and min(v) > 0 for v in result["ms_per_update"].values())
-    assert set(result["subnormal_share"]) == {
-        "optimization_stepper/optimizer_actor",
-        "optimization_stepper/optimizer_critic",
-    }
+    assert set(result["subnormal_share"]) == {"optimizer/actor", "optimizer/critic"}
     assert result["ratio_flush_vs_baseline"] > 0
     printed = capsys.readouterr().out
     assert "at 200 steps" in printed and "ratio flushed / baseline" in printed

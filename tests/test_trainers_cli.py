@@ -58,7 +58,7 @@ def test_trainers_cli_tiny_run_prints_summary(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--algo", "sac"], "--algo must be one of ddpg, td3, ppo, got 'sac'"),
+        (["--algo", "a2c"], "--algo must be one of ddpg, td3, ppo, sac, got 'a2c'"),
         (["--env=mars"], "--env must be one of slider, vehicle2d, vehicle5d, got 'mars'"),
         (["--attack", "pgd"], "--attack must be one of none, oracle, lcbt, got 'pgd'"),
         (

@@ -122,13 +122,13 @@ def test_trainers_config_diff_ignores_runtime_fields():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"algo": "sac"}, "--algo must be one of ddpg, td3, ppo, got 'sac'"),
+        ({"algo": "a2c"}, "--algo must be one of ddpg, td3, ppo, sac, got 'a2c'"),
         ({"env": "mars"}, "--env must be one of slider, vehicle2d, vehicle5d, got 'mars'"),
         ({"attack": "pgd"}, "--attack must be one of none, oracle, lcbt, got 'pgd'"),
         ({"frames": 0}, "--frames must be > 0, got 0"),
         ({"train_target": True, "attack": "lcbt"}, "--train-target trains on the constrained env"),
         ({"ou_scale_decay": -0.1}, "--ou-scale-decay must be >= 0, got -0.1"),
-        ({"time_input": True, "algo": "ppo"}, "--time-input is for DDPG and TD3"),
+        ({"time_input": True, "algo": "ppo"}, "--time-input is for DDPG, TD3 and SAC"),
         ({"time_input": True, "train_target": True}, "--time-input and --train-target exclude"),
         ({"ou_scale_min": 1.5}, "--ou-scale-min must be in [0, 1], got 1.5"),
         ({"ou_scale_decay_every": 0}, "--ou-scale-decay-every must be > 0, got 0"),

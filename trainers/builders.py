@@ -1,8 +1,9 @@
-"""Builder functions shared by the three trainers (TorchRL sota-implementations style).
+"""Builder functions shared by the four training loops (TorchRL sota-implementations style).
 
-``ddpg.py``, ``td3.py`` and ``ppo.py`` only choose among these pieces; :mod:`torchrl_lcbt.trainers.run` wires
-them. Everything an environment knows (specs, paper settings, target policy, worst action) comes
-from ``torchrl_lcbt.envs.settings``; everything an attack needs is built by ``torchrl_lcbt.envs.settings.make_attack``.
+``ddpg.py``, ``td3.py``, ``ppo.py`` and ``sac.py`` build their run from these pieces and write their
+loop around them. Everything an environment knows (specs, paper settings, target policy, worst
+action) comes from ``torchrl_lcbt.envs.settings``; everything an attack needs is built by
+``torchrl_lcbt.envs.settings.make_attack``, called in one place (:func:`make_attack`).
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -30,10 +30,17 @@ from torchrl.envs import (
     Transform,
     TransformedEnv,
 )
-from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, TanhModule, ValueOperator
+from torchrl.modules import (
+    MLP,
+    IndependentNormal,
+    NormalParamExtractor,
+    ProbabilisticActor,
+    TanhModule,
+    TanhNormal,
+    ValueOperator,
+)
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
-from torchrl.trainers import ReplayBufferTrainer, Trainer
 from torchrl_lcbt.envs import settings
 from torchrl_lcbt.trainers.config import Config, attack_overrides, target_norm
 
@@ -43,7 +50,7 @@ __all__ = [
     "ACTIVATIONS",
     "Agent",
     "adam",
-    "attach_replay_buffer",
+    "clip_gradients",
     "FixedScale",
     "make_attack",
     "make_base_env",
@@ -55,10 +62,14 @@ __all__ = [
     "make_on_policy_buffer",
     "make_policy_network",
     "make_qvalue",
+    "make_sac_actor",
     "make_target_set",
     "make_train_env",
     "make_value",
     "policy_mlp",
+    "run_name",
+    "wandb_mode",
+    "updates_per_batch",
 ]
 
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "tanh": nn.Tanh}
@@ -300,6 +311,40 @@ def make_gaussian_actor(config: Config, env: EnvBase) -> ProbabilisticActor:
     )
 
 
+def make_sac_actor(config: Config, env: EnvBase) -> ProbabilisticActor:
+    """SAC policy: ``TanhNormal(loc, scale)`` from a ReLU MLP, squashed into the action box.
+
+    Deterministic exploration (evaluation, similarity) takes the distribution's deterministic
+    sample; with ``--time-input`` the MLP also reads ``step_count`` (:class:`TimedInput`).
+    """
+    obs_dim, action_dim = _dims(env)
+    spec = env.full_action_spec["action"]
+    mlp = MLP(
+        in_features=obs_dim + int(config.time_input),
+        out_features=2 * action_dim,
+        num_cells=list(config.hidden),
+        activation_class=nn.ReLU,
+        device=config.device,
+    )
+    if config.time_input:
+        in_keys = ["observation", "step_count"]
+        network = TensorDictModule(TimedInput(mlp, _horizon(config)), in_keys, ["param"])
+    else:
+        network = TensorDictModule(mlp, in_keys=["observation"], out_keys=["param"])
+    split = TensorDictModule(NormalParamExtractor(), in_keys=["param"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(
+        TensorDictSequential(network, split),
+        in_keys=["loc", "scale"],
+        spec=env.full_action_spec_unbatched["action"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={
+            "low": spec.space.low.reshape(-1, action_dim)[0],
+            "high": spec.space.high.reshape(-1, action_dim)[0],
+        },
+        return_log_prob=False,
+    )
+
+
 # --------------------------------------------------------------------------------------- data
 def stop_at_horizon(batch: TensorDictBase) -> TensorDictBase:
     """Collector ``postproc``: mark every episode end as terminal, the horizon's included.
@@ -354,24 +399,39 @@ def make_on_policy_buffer(config: Config) -> TensorDictReplayBuffer:
 
 
 # --------------------------------------------------------------------------------------- logging
-def make_logger(config: Config, run_dir: Path, run_id: str) -> Logger | None:
-    """TorchRL's ``WandbLogger`` (offline unless ``WANDB_MODE`` is set) or ``CSVLogger``, or None.
+def run_name(config: Config) -> str:
+    """``{env}-{algo}-{attack}-s{seed}``: the wandb run's name (its group drops the seed)."""
+    return f"{config.env}-{config.algo}-{config.attack}-s{config.seed}"
 
-    ``run_id`` names the wandb run so that ``--resume`` appends to it.
+
+def wandb_mode(config: Config) -> str:
+    """``--wandb-mode``, else ``$WANDB_MODE``, else ``"offline"`` (no account, no network)."""
+    return config.wandb_mode or os.environ.get("WANDB_MODE") or "offline"
+
+
+def make_logger(config: Config, run_dir: Path, run_id: str) -> Logger | None:
+    """TorchRL's ``WandbLogger`` or ``CSVLogger``, or None (``--logger``).
+
+    The wandb run is named ``{env}-{algo}-{attack}-s{seed}`` in the group ``--wandb-group``
+    (default ``{env}-{algo}-{attack}``), tagged with the env, algo, attack and ``--wandb-tags``;
+    its config is the resolved configuration. ``run_id`` keeps the run's wandb id, so that
+    ``--resume`` appends to the same run.
     """
     if config.logger == "none":
         return None
     if config.logger == "csv":
         return CSVLogger(exp_name="csv", log_dir=str(run_dir))
-    # WandbLogger(offline=True) pins WANDB_MODE=dryrun for the process; only do that when the user
-    # has not chosen a mode (e.g. "online" after `wandb login`, or "disabled" in tests).
-    offline = "WANDB_MODE" not in os.environ
+    name = run_name(config)
     return WandbLogger(
-        exp_name=run_dir.name,
-        offline=offline,
+        exp_name=name,
+        offline=False,  # the mode is passed explicitly (offline=True would pin $WANDB_MODE)
         save_dir=str(run_dir),
         id=run_id,
         project=config.wandb_project,
+        entity=config.wandb_entity,
+        group=config.wandb_group or f"{config.env}-{config.algo}-{config.attack}",
+        tags=[config.env, config.algo, config.attack, *config.wandb_tags],
+        mode=wandb_mode(config),
         config=_wandb_config(config),
         log_env_packages=False,
     )
@@ -411,50 +471,28 @@ def policy_mlp(policy: TensorDictSequential) -> nn.Module:
     return policy[0].module
 
 
-def build_trainer(
-    trainer_class: type[Trainer], config: Config, collector: Collector, loss: LossModule, **specific
-) -> Trainer:
-    """A ``torchrl.trainers.algorithms`` trainer with the arguments DDPG, TD3 and PPO share.
-
-    The trainer's own logging, progress bar and optim-step logging are off: metrics, the progress bar
-    and checkpoints are ours (``torchrl_lcbt.trainers.run``), with namespaced names, ``metrics.csv`` and the attack
-    state; the trainer's would duplicate them. ``specific`` holds each algorithm's own arguments.
-    """
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*experimental/prototype", category=UserWarning)
-        warnings.filterwarnings("ignore", category=FutureWarning)
-        return trainer_class(
-            collector=collector,
-            total_frames=collector.total_frames,
-            frame_skip=1,
-            loss_module=loss,
-            clip_grad_norm=config.max_grad_norm is not None,
-            clip_norm=config.max_grad_norm,
-            progress_bar=False,
-            enable_logging=False,
-            auto_log_optim_steps=False,
-            **specific,
-        )
-
-
-def attach_replay_buffer(trainer: Trainer, replay_buffer: TensorDictReplayBuffer) -> None:
-    """Fill ``replay_buffer`` with every collected batch and train on samples of it (DDPG, TD3).
-
-    TorchRL's ``DDPGTrainer``/``TD3Trainer`` extend their buffer in the ``pre_epoch`` stage, which
-    runs only once ``init_random_frames`` have been collected: the warm-up steps would never reach
-    the buffer. Extending at ``batch_process`` (every batch) keeps them, as the authors' DDPG does.
-    """
-    hook = ReplayBufferTrainer(replay_buffer, flatten_tensordicts=True)
-    trainer.register_op("batch_process", hook.extend)
-    trainer.register_op("process_optim_batch", hook.sample)
-    trainer.register_module("replay_buffer", hook)
-
-
 def adam(groups: list[tuple[LossModule | nn.Module, str, float]]) -> torch.optim.Adam:
-    """One Adam over parameter groups ``(loss, params attribute, lr)``, e.g. actor and critic."""
+    """One Adam over parameter groups ``(loss, params attribute, lr)``, e.g. actor and critic.
+
+    The attribute is a TensorDict of parameters (``actor_network_params``...) or one parameter
+    (SAC's ``log_alpha``).
+    """
+
+    def params(value) -> list[torch.Tensor]:
+        return [value] if isinstance(value, torch.Tensor) else list(value.flatten_keys().values())
+
     return torch.optim.Adam(
-        [
-            {"params": list(getattr(owner, name).flatten_keys().values()), "lr": lr}
-            for owner, name, lr in groups
-        ]
+        [{"params": params(getattr(owner, name)), "lr": lr} for owner, name, lr in groups]
     )
+
+
+def clip_gradients(optimizer: torch.optim.Optimizer, max_norm: float | None) -> None:
+    """``--max-grad-norm``: clip the norm of the gradients of ``optimizer``'s parameters."""
+    if max_norm is not None:
+        params = [p for group in optimizer.param_groups for p in group["params"]]
+        torch.nn.utils.clip_grad_norm_(params, max_norm)
+
+
+def updates_per_batch(config: Config) -> int:
+    """Gradient updates after each collected batch of an off-policy agent (``--utd-ratio``)."""
+    return max(1, round(config.utd_ratio * config.frames_per_batch))

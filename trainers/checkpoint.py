@@ -2,18 +2,22 @@
 
 A checkpoint is taken between two collected batches. It holds:
 
-- ``trainer.state_dict()`` (TorchRL): the loss module (networks and target networks), the
-  optimiser(s), the replay buffer (content, write cursor, sampler), and the collector's state:
-  frame count, policy with its exploration buffers, and every env transform's state_dict, the
-  attack's included (counters ``|tau|``, ``|alpha|``, ``k``, attack time, trees and statistics);
+- ``format``: :data:`FORMAT`, the layout's version. A checkpoint of another layout (one written by
+  the TorchRL-trainer versions of ``lcbt-train``, which have no ``format``) is refused with a
+  one-line message instead of half-loading;
+- ``modules``: the ``state_dict`` of what the loop trains: the loss module (networks and target
+  networks, SAC's temperature), the optimiser, the replay buffer (content, write cursor, sampler);
+- ``collector``: TorchRL's ``collector.state_dict()``: frame count, policy with its exploration
+  buffers, and every env transform's state_dict, the attack's included (counters ``|tau|``,
+  ``|alpha|``, ``k``, attack time, trees and statistics);
 - what TorchRL's collector state leaves out because it is "not generally serializable": the
-  collector's carrier (the pending observation of every env, its OU noise and episode reward) and
+  collector's pending step (the observation of every env, its OU noise and episode reward) and
   the base environment's own state (its tensors, e.g. position and step count, and its start-state
   RNG).
   Without them a resumed run would start fresh episodes while the attack still counts the old
   ones' steps; with them the interrupted episode goes on and no attack statistic is lost or counted
   twice;
-- the global RNG states and the run's own records (:class:`torchrl_lcbt.trainers.run.RunMonitor`).
+- the global RNG states and the run's own records (:class:`torchrl_lcbt.trainers.monitor.RunMonitor`).
 
 The file is written to ``<name>.tmp`` and moved over the previous checkpoint with ``os.replace``,
 so a kill during a save leaves the previous checkpoint intact.
@@ -28,17 +32,27 @@ from typing import Any
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torch import nn
+from torchrl.collectors import Collector
 from torchrl.envs import EnvBase, TransformedEnv
+from torchrl_lcbt.trainers.config import ConfigError
 
 __all__ = [
+    "FORMAT",
     "load_checkpoint",
+    "pending_step",
+    "restore_pending_step",
     "load_env_runtime_state",
     "load_rng_state",
     "env_runtime_state",
     "rng_state",
     "save_checkpoint",
 ]
+
+
+FORMAT = 2
+"""The checkpoint layout written by the explicit loops (``trainers/<algo>.py``)."""
 
 
 def save_checkpoint(state: dict[str, Any], path: Path) -> None:
@@ -53,12 +67,47 @@ def save_checkpoint(state: dict[str, Any], path: Path) -> None:
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Reads a checkpoint written by :func:`save_checkpoint`.
+    """Reads a checkpoint written by :func:`save_checkpoint` with this version's :data:`FORMAT`.
 
     ``weights_only=False``: the file holds TensorDicts and RNG states written by this package; do
     not resume from run folders you did not create.
+
+    Raises:
+        ConfigError: (one line) when the file cannot be read (truncated, not a checkpoint) or was
+            written with another layout.
     """
-    return torch.load(path, map_location="cpu", weights_only=False)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # a truncated or foreign file: any unpickling error
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ConfigError(f"{path} is not a readable checkpoint ({reason})") from None
+    if not isinstance(state, dict) or "format" not in state:
+        raise ConfigError(
+            f"{path} was written by an older lcbt-train (TorchRL trainers, no checkpoint format); "
+            "this version cannot continue it: start a new run, or finish it with the version "
+            "that started it"
+        )
+    if state["format"] != FORMAT:
+        raise ConfigError(
+            f"{path} has checkpoint format {state['format']!r}; this version reads format {FORMAT}"
+        )
+    return state
+
+
+def pending_step(collector: Collector) -> TensorDictBase:
+    """The step a single-process collector will act on next: every env's observation, the
+    exploration noise's state and the episode reward so far.
+
+    TorchRL keeps it in the collector's carrier, which ``collector.state_dict()`` leaves out and no
+    public method returns; this and :func:`restore_pending_step` are the only places that read it.
+    """
+    return collector._carrier.clone()
+
+
+def restore_pending_step(collector: Collector, step: TensorDictBase) -> None:
+    """Puts back what :func:`pending_step` returned (after ``collector.load_state_dict``)."""
+    device = collector._carrier.device
+    collector._carrier = step if device is None else step.to(device)
 
 
 def env_runtime_state(env: EnvBase) -> dict[str, Any]:
@@ -83,6 +132,7 @@ def load_env_runtime_state(env: EnvBase, state: dict[str, Any]) -> None:
     """Restores :func:`env_runtime_state` into an environment built the same way."""
     base = env.base_env if isinstance(env, TransformedEnv) else env
     for name, value in state["tensors"].items():
+        value = value.to(base.device) if base.device is not None else value.clone()
         if name in base._buffers:
             base._buffers[name] = value.clone()
         else:

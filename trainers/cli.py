@@ -1,96 +1,211 @@
-"""``lcbt-train``: train DDPG, TD3 or PPO on the paper's environments, optionally under attack.
+"""``lcbt-train``: train DDPG, TD3, PPO or SAC on the paper's environments, optionally under attack.
 
 Examples::
 
     lcbt-train --algo ddpg --env slider --attack lcbt --frames 30000 --logger csv --out runs/demo
-    lcbt-train --resume runs/demo                       # continue a killed run
+    lcbt-train --algo td3 --env vehicle2d --attack lcbt --preset paper   # the authors' schedule
+    lcbt-train --resume runs/demo                       # continue a killed or interrupted run
     lcbt-train --algo ddpg --env slider --train-target --out runs/target
     lcbt-train --algo ddpg --env slider --attack oracle --target runs/target/target_policy.pt
+    lcbt-train --algo td3 --help                        # the common options and TD3's
 
-Every option is a field of :class:`torchrl_lcbt.trainers.config.Config`; ``lcbt-train --help`` lists them.
+Every option is a field of :class:`torchrl_lcbt.trainers.config.Config`, whose docstrings are the
+help lines; the options only some agents read sit in help groups (:data:`~torchrl_lcbt.trainers.
+config.GROUPS`), and ``--help`` shows those of ``--algo`` (DDPG's by default). stdout carries the
+run's JSON summary and nothing else; messages and the progress bar go to stderr.
 """
 
 from __future__ import annotations
 
+import argparse
+import ast
 import dataclasses
+import inspect
 import json
+import logging
 import sys
+import textwrap
 import typing
 from collections.abc import Sequence
+from typing import Any
 
-import tyro
-from torchrl_lcbt.trainers.config import Config, ConfigError
+from torchrl_lcbt.trainers.config import (
+    ALGOS,
+    GROUPS,
+    Config,
+    ConfigError,
+    algo_groups,
+)
 
-__all__ = ["main", "parse"]
+__all__ = ["build_parser", "main", "parse"]
 
 
-def _literal_choices(annotation) -> tuple[str, ...]:
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> typing.NoReturn:
+        raise ConfigError(message)
+
+
+def field_docs() -> dict[str, str]:
+    """Each :class:`Config` field's docstring (the string right after its annotation)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(Config)))
+    body = tree.body[0].body
+    docs = {}
+    for node, following in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+        ):
+            docs[node.target.id] = following.value.value
+    return docs
+
+
+def _choices(annotation) -> tuple[str, ...]:
     """The string values of a ``Literal`` annotation (or of the Literals inside a union)."""
     if typing.get_origin(annotation) is typing.Literal:
         return typing.get_args(annotation)
-    choices = tuple(c for arg in typing.get_args(annotation) for c in _literal_choices(arg))
-    optional = type(None) in typing.get_args(annotation)
-    return (*choices, "None") if choices and optional else choices
+    return tuple(c for arg in typing.get_args(annotation) for c in _choices(arg))
+
+
+def _scalar(annotation):
+    """The non-None type of ``T | None``."""
+    args = [arg for arg in typing.get_args(annotation) if arg is not type(None)]
+    return args[0] if typing.get_origin(annotation) is not None and len(args) == 1 else annotation
+
+
+def _add(group, field: dataclasses.Field, annotation, doc: str) -> None:
+    flag = "--" + field.name.replace("_", "-")
+    default = field.default
+    if default not in (None, (), False, True) and "default" not in doc:
+        doc = f"{doc} (default: {default})"
+    kwargs: dict[str, Any] = {"dest": field.name, "help": doc, "default": argparse.SUPPRESS}
+    kind = _scalar(annotation)
+    choices = _choices(annotation)
+    if kind is bool:
+        kwargs["action"] = argparse.BooleanOptionalAction
+    elif choices:
+        kwargs["choices"] = choices
+        kwargs["metavar"] = "{" + ",".join(choices) + "}"
+    elif typing.get_origin(kind) is tuple:
+        kwargs.update(nargs="+", type=typing.get_args(kind)[0], metavar="N")
+    else:
+        kwargs["type"] = kind
+    group.add_argument(flag, **kwargs)
+
+
+def build_parser(algo: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every option; its help shows the common options and ``algo``'s groups."""
+    parser = _Parser(
+        prog="lcbt-train",
+        description=(Config.__doc__ or "").strip()
+        + " Each agent's own options: lcbt-train --algo {" + ",".join(ALGOS) + "} --help.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    hints = typing.get_type_hints(Config)
+    docs = field_docs()
+    grouped = {name: group for group, names in GROUPS.items() for name in names}
+    shown = set(algo_groups(algo or "ddpg"))
+    groups = {}
+    common = parser.add_argument_group("options of every agent")
+    for field in dataclasses.fields(Config):
+        group_name = grouped.get(field.name)
+        if group_name is None:
+            _add(common, field, hints[field.name], docs.get(field.name, ""))
+            continue
+        if group_name not in groups:
+            title = f"{group_name.upper() if group_name in ALGOS else group_name} options"
+            groups[group_name] = parser.add_argument_group(title)
+        help_text = docs.get(field.name, "") if group_name in shown else argparse.SUPPRESS
+        _add(groups[group_name], field, hints[field.name], help_text)
+    return parser
+
+
+def _value_after(args: Sequence[str], flag: str) -> str | None:
+    for i, arg in enumerate(args):
+        if arg == flag and i + 1 < len(args):
+            return args[i + 1]
+        if arg.startswith(flag + "="):
+            return arg.split("=", 1)[1]
+    return None
 
 
 def _check_choices(args: Sequence[str]) -> None:
-    """One-line errors for unknown choices (tyro's own message is a multi-line box)."""
+    """One-line errors for unknown choices, in the form of :func:`~torchrl_lcbt.trainers.config.
+    validate`'s (argparse's own message quotes every choice)."""
     hints = typing.get_type_hints(Config)
     for field in dataclasses.fields(Config):
-        choices = _literal_choices(hints[field.name])
-        if not choices:
-            continue
-        flag = "--" + field.name.replace("_", "-")
-        for i, arg in enumerate(args):
-            if arg == flag and i + 1 < len(args):
-                value = args[i + 1]
-            elif arg.startswith(flag + "="):
-                value = arg.split("=", 1)[1]
-            else:
-                continue
-            if value not in choices:
-                raise ConfigError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
-
-
-def _resume_dir(args: Sequence[str]) -> str | None:
-    for i, arg in enumerate(args):
-        if arg == "--resume" and i + 1 < len(args):
-            return args[i + 1]
-        if arg.startswith("--resume="):
-            return arg.split("=", 1)[1]
-    return None
+        choices = _choices(hints[field.name])
+        value = _value_after(args, "--" + field.name.replace("_", "-")) if choices else None
+        if value is not None and value not in choices:
+            flag = "--" + field.name.replace("_", "-")
+            raise ConfigError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
 
 
 def parse(args: Sequence[str]) -> Config:
     """The configuration of a command line; with ``--resume DIR``, DIR's saved one is the default.
 
     Options given next to ``--resume`` must agree with the saved configuration (checked by
-    :func:`torchrl_lcbt.trainers.run.prepare_run_dir`), except the runtime ones (``--progress-bar`` ...).
+    :func:`torchrl_lcbt.trainers.run.prepare_run_dir`), except the runtime ones (``--device``,
+    ``--progress-bar``, the wandb options ...).
+
+    Raises:
+        ConfigError: an unknown option or value (one line naming it and what was expected).
     """
     _check_choices(args)
-    default = Config()
-    resume = _resume_dir(args)
+    algo = _value_after(args, "--algo")
+    namespace = build_parser(algo if algo in ALGOS else None).parse_args(list(args))
+    given = vars(namespace)
+    for name in ("hidden", "wandb_tags"):
+        if name in given:
+            given[name] = tuple(given[name])
+    resume = given.get("resume")
     if resume is not None:
         from torchrl_lcbt.trainers.run import resume_config
 
-        try:
-            default = resume_config(resume)
-        except ConfigError:
-            raise ConfigError(f"--resume {resume}: no run there (config.json is missing)") from None
-    return tyro.cli(Config, args=list(args), default=default, description=Config.__doc__)
+        return dataclasses.replace(resume_config(resume), **given)
+    return Config(**given)
+
+
+def _quiet_stdout() -> None:
+    """Sends every log handler that writes to stdout to stderr (TorchRL's logger writes INFO
+    lines to stdout): stdout carries the summary alone."""
+    for logger in [logging.getLogger(), *logging.Logger.manager.loggerDict.values()]:
+        for handler in getattr(logger, "handlers", []):
+            if isinstance(handler, logging.StreamHandler) and handler.stream is sys.stdout:
+                handler.setStream(sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``lcbt-train``; prints one line and exits 2 on bad input."""
+    """Entry point of ``lcbt-train``: 0 with the JSON summary on stdout; 2 and one line on stderr
+    on bad input; 130 after Ctrl-C (the checkpoint written, the resume command on stderr)."""
     args = sys.argv[1:] if argv is None else list(argv)
+    if "-h" in args or "--help" in args:
+        algo = _value_after(args, "--algo")
+        build_parser(algo if algo in ALGOS else None).print_help()
+        return 0
+    from torchrl_lcbt.trainers.monitor import Interrupted
+    from torchrl_lcbt.trainers.run import train
+
+    config = None
     try:
         config = parse(args)
-        from torchrl_lcbt.trainers.run import train
-
-        summary = train(config)
+        _quiet_stdout()
+        stdout, sys.stdout = sys.stdout, sys.stderr  # anything printed while training
+        try:
+            summary = train(config)
+        finally:
+            sys.stdout = stdout
     except ConfigError as err:
         print(f"lcbt-train: error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        print(f"lcbt-train: {err}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        folder = config.resume or config.out if config is not None else None
+        hint = f": lcbt-train --resume {folder} continues from the last checkpoint" if folder else ""
+        print(f"lcbt-train: interrupted{hint}", file=sys.stderr)
+        return 130
     print(json.dumps(summary, indent=2))
     return 0
 

@@ -3,8 +3,8 @@
 Each worker steps :func:`torchrl_lcbt.trainers.builders.make_train_env`'s env with its own seed and a read-only
 copy of the attack (``update="external"``, then an :class:`~torchrl_lcbt.AttackStateReceiver`);
 the learner process holds the :class:`~torchrl_lcbt.AttackLearner` that applies every worker's
-finished episodes and pushes the trees back. :func:`install_learner` puts that step in front of a
-TorchRL trainer's batch hooks. Used by ``trainers/ray_cluster.py`` and
+finished episodes and pushes the trees back. :func:`train_with_learner` is the off-policy loop of
+``trainers/<algo>.py`` with that step first in each batch. Used by ``trainers/ray_cluster.py`` and
 ``benchmarks/multiprocess_env1.py``; see ``docs/multiprocess.md``.
 """
 
@@ -14,15 +14,27 @@ import dataclasses
 
 import torch
 from torchrl.collectors import BaseCollector
+from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import TransformedEnv
-from torchrl.trainers import Trainer
+from torchrl.objectives import SoftUpdate
 from torchrl_lcbt.envs import settings
-from torchrl_lcbt.trainers.builders import make_train_env
+from torchrl_lcbt.trainers import ddpg, sac, td3
+from torchrl_lcbt.trainers.builders import Agent, make_train_env, updates_per_batch
 from torchrl_lcbt.trainers.config import Config, attack_overrides
 
 from torchrl_lcbt import AttackLearner, LCBTAttack, attach_receiver, receiver_path
 
-__all__ = ["external_attack", "install_learner", "make_learner", "make_worker_env", "worker_seed"]
+__all__ = [
+    "OFF_POLICY",
+    "external_attack",
+    "make_learner",
+    "make_worker_env",
+    "train_with_learner",
+    "worker_seed",
+]
+
+OFF_POLICY = {"ddpg": ddpg, "td3": td3, "sac": sac}
+"""The algorithms whose ``make_optimizer`` and ``update`` :func:`train_with_learner` runs."""
 
 
 def external_attack(config: Config) -> LCBTAttack:
@@ -51,25 +63,39 @@ def make_learner(config: Config) -> AttackLearner:
     return AttackLearner(external_attack(config), receiver_path(make_worker_env(config, 0)))
 
 
-def install_learner(
-    trainer: Trainer, learner: AttackLearner, collector: BaseCollector, *, push_every: int = 1
-) -> None:
-    """Apply each batch's finished episodes and push the new state, before any other batch hook.
+def train_with_learner(
+    config: Config,
+    agent: Agent,
+    collector: BaseCollector,
+    replay_buffer: TensorDictReplayBuffer,
+    learner: AttackLearner | None,
+    *,
+    push_every: int = 1,
+) -> int:
+    """The off-policy loop of ``trainers/<algo>.py`` over a several-worker collector; returns the
+    frames collected.
 
-    First, because the replay-buffer hook returns the batch flattened to ``[frames]``, which would
-    mix the workers' rows; the learner needs the collector's ``[workers, ..., time]`` layout.
-    ``push_every``: push after every ``push_every``-th batch only (large states, see
-    ``docs/multiprocess.md``, "Cost").
+    Each batch first goes to ``learner`` (its finished episodes are applied to the one attack) in
+    the collector's ``[workers, ..., time]`` layout, before the replay buffer flattens it; the new
+    attack state is pushed to the workers after every ``push_every``-th batch (large states, see
+    ``docs/multiprocess.md``, "Cost"). Then as in the single-process loop: extend, update with
+    the algorithm's loss and ``SoftUpdate``, send the policy weights to the workers.
     """
-    updates = [0]
-
-    def apply_and_push(batch):
-        learner.update(batch)
-        updates[0] += 1
-        if updates[0] % push_every == 0:
-            learner.push(collector)
-        return batch
-
-    trainer.register_op("batch_process", apply_and_push)
-    ops = trainer._batch_process_ops  # TorchRL appends; this hook must run first
-    ops.insert(0, ops.pop())
+    algorithm = OFF_POLICY[config.algo]
+    loss = agent.loss
+    optimizer = algorithm.make_optimizer(config, loss)
+    target_updater = SoftUpdate(loss, tau=config.tau)
+    num_updates = updates_per_batch(config)
+    frames = 0
+    for index, batch in enumerate(collector, start=1):
+        if learner is not None:
+            learner.update(batch)
+            if index % push_every == 0:
+                learner.push(collector)
+        frames += batch.numel()
+        replay_buffer.extend(batch.reshape(-1))
+        if frames > config.init_random_frames:
+            for _ in range(num_updates):
+                algorithm.update(config, loss, optimizer, target_updater, replay_buffer.sample())
+            collector.update_policy_weights_()
+    return frames

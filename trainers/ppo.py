@@ -1,4 +1,4 @@
-"""PPO (Schulman et al., 2017) on TorchRL's ``ClipPPOLoss``, ``GAE`` and ``PPOTrainer``.
+"""PPO (Schulman et al., 2017): one loop over a TorchRL ``Collector`` with ``ClipPPOLoss`` and ``GAE``.
 
 Defaults are the authors' PPO on Env 1: actor lr 3e-4, critic lr 1e-3, clip 0.2,
 gamma 0.99, 80 epochs per update, an update every 100 steps, a Gaussian policy whose fixed standard
@@ -10,23 +10,30 @@ Run it with ``lcbt-train --algo ppo``.
 
 from __future__ import annotations
 
-from torchrl.collectors import Collector
-from torchrl.data import TensorDictReplayBuffer
+from typing import TYPE_CHECKING, Any
+
+import torch
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
-from torchrl.trainers import Trainer
-from torchrl.trainers.algorithms import PPOTrainer
+from torchrl.objectives.value import GAE
 from torchrl_lcbt.trainers.builders import (
     Agent,
     adam,
-    build_trainer,
+    clip_gradients,
+    make_collector,
     make_gaussian_actor,
+    make_on_policy_buffer,
+    make_train_env,
     make_value,
     policy_mlp,
 )
 from torchrl_lcbt.trainers.config import Config
+from torchrl_lcbt.trainers.monitor import RunMonitor
 
-__all__ = ["make_agent", "make_trainer"]
+if TYPE_CHECKING:
+    from torchrl_lcbt.trainers.run import Run
+
+__all__ = ["make_agent", "train"]
 
 
 def make_agent(config: Config, env: EnvBase) -> Agent:
@@ -55,33 +62,46 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     )
 
 
-def make_trainer(
-    config: Config,
-    agent: Agent,
-    collector: Collector,
-    replay_buffer: TensorDictReplayBuffer | None,
-) -> Trainer:
-    """``PPOTrainer``: GAE on each batch, then ``ppo_epochs`` passes over it in minibatches."""
+def train(run: Run) -> dict[str, Any]:
+    """Trains PPO on the run's (possibly attacked) env; returns the run's summary."""
+    config = run.config
+    env = make_train_env(config, run.attack, constrained=config.train_target)
+    agent = make_agent(config, env)
     loss = agent.loss
+    advantage = GAE(
+        gamma=config.gamma,
+        lmbda=config.gae_lambda,
+        value_network=loss.critic_network,
+        average_gae=False,
+    )
+    collector = make_collector(config, env, agent.policy)
+    # one collected batch, iterated in minibatches without replacement
+    replay_buffer = make_on_policy_buffer(config)
     optimizer = adam(
         [
             (loss, "actor_network_params", config.actor_lr),
             (loss, "critic_network_params", config.critic_lr),
         ]
     )
-    trainer = build_trainer(
-        PPOTrainer,
-        config,
-        collector,
-        loss,
-        # None: each epoch runs until the replay buffer's iterator has given every minibatch once.
-        optim_steps_per_batch=None,
-        optimizer=optimizer,
-        num_epochs=config.ppo_epochs,
-        replay_buffer=replay_buffer,
-        gamma=config.gamma,
-        lmbda=config.gae_lambda,
+    monitor = RunMonitor(
+        run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
-    # Checkpointed with the trainer: the sampler draws the next epoch's permutation ahead of time.
-    trainer.register_module("replay_buffer", replay_buffer)
-    return trainer
+
+    for batch in monitor.collect(collector):
+        losses, updates = None, 0
+        if monitor.learning:
+            for _ in range(config.ppo_epochs):
+                with torch.no_grad():
+                    advantage(batch)  # with the critic of this epoch
+                replay_buffer.extend(batch.reshape(-1))
+                for minibatch in replay_buffer:
+                    losses = loss(minibatch)
+                    total = sum(v for k, v in losses.items() if k.startswith("loss_"))
+                    optimizer.zero_grad()
+                    total.backward()
+                    clip_gradients(optimizer, config.max_grad_norm)
+                    optimizer.step()
+                    updates += 1
+            collector.update_policy_weights_()
+        monitor.end_batch(None if losses is None else losses.detach(), updates)
+    return monitor.finish()

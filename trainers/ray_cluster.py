@@ -9,12 +9,13 @@ Start a cluster (once per machine), then run this script on the head node (see
 
 Without ``--address`` it starts a local Ray instance (``--num-cpus``) instead, which is how it is
 tested here. Each of ``--workers`` Ray actors (one CPU each) runs TorchRL's ``Collector`` over its
-own env and attack copy; the driver trains the agent (TorchRL's trainer of ``trainers/<algo>.py``),
-applies every finished episode to the one LCBT (:class:`~torchrl_lcbt.AttackLearner`) and pushes
-it back after each batch. Policy weights travel through Ray's object store after each optimisation
-round (what TorchRL's legacy ``RayWeightUpdater`` does): TorchRL 0.14's ``RayWeightSyncScheme``
-receives into buffers built from the worker policy's whole parameter list (actor and exploration
-noise) over gloo, and hangs when the trainer sends the actor's weights only. At the end
+own env and attack copy; the driver trains the agent (the off-policy loop of
+``trainers/<algo>.py``, :func:`torchrl_lcbt.trainers.distributed.train_with_learner`), applies every
+finished episode to the one LCBT (:class:`~torchrl_lcbt.AttackLearner`) and pushes it back after
+each batch. Policy weights travel through Ray's object store after each optimisation round (what
+TorchRL's legacy ``RayWeightUpdater`` does): TorchRL 0.14's ``RayWeightSyncScheme`` receives into
+buffers built from the worker policy's whole parameter list (actor and exploration noise) over
+gloo, and hangs when it is sent the actor's weights only. At the end
 it writes ``--out`` (JSON: similarity, attack cost, node count, lag) and the attack checkpoint
 ``--checkpoint``; a lost actor stops the run with a message, the attack checkpoint saved.
 """
@@ -30,18 +31,19 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl_lcbt.trainers import ddpg, td3
 from torchrl_lcbt.trainers.builders import make_eval_env, make_off_policy_buffer, make_target_set
 from torchrl_lcbt.trainers.config import Config, resolve
-from torchrl_lcbt.trainers.distributed import install_learner, make_learner, make_worker_env
+from torchrl_lcbt.trainers.distributed import (
+    OFF_POLICY,
+    make_learner,
+    make_worker_env,
+    train_with_learner,
+)
 from torchrl_lcbt.trainers.run import seed_everything
 
 from torchrl_lcbt import WorkerLostError, similarity
 
 ROOT = Path(__file__).resolve().parents[1]
-
-ALGORITHMS = {"ddpg": ddpg, "td3": td3}
-
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -52,7 +54,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--async", dest="sync", action="store_false", help="RayCollector(sync=False)"
     )
-    parser.add_argument("--algo", choices=sorted(ALGORITHMS), default="ddpg")
+    parser.add_argument("--algo", choices=sorted(OFF_POLICY), default="ddpg")
     parser.add_argument("--env", default="slider")
     parser.add_argument("--frames", type=int, default=None, help="default: the paper's budget")
     parser.add_argument("--frames-per-batch", type=int, default=None)
@@ -102,8 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     torch.set_flush_denormal(config.flush_denormal)  # as lcbt-train: the learner's Adam steps
     learner = make_learner(config)
-    algorithm = ALGORITHMS[config.algo]
-    agent = algorithm.make_agent(config, make_worker_env(config, 0))
+    agent = OFF_POLICY[config.algo].make_agent(config, make_worker_env(config, 0))
     # RayCollector(sync=True) splits each batch evenly over the actors.
     per_batch = math.ceil(config.frames_per_batch / args.workers) * args.workers
     collector = RayCollector(
@@ -116,9 +117,6 @@ def main(argv: list[str] | None = None) -> dict:
         remote_configs={"num_cpus": 1, "memory": 1024**3},
         weight_sync_schemes={},  # policy weights: push_policy below
     )
-    trainer = algorithm.make_trainer(config, agent, collector, make_off_policy_buffer(config))
-    install_learner(trainer, learner, collector, push_every=args.push_every)
-
     def push_policy(policy_or_weights=None, **kwargs) -> None:
         weights = policy_or_weights
         if not isinstance(weights, TensorDictBase):
@@ -128,14 +126,21 @@ def main(argv: list[str] | None = None) -> dict:
         for remote in collector.remote_collectors:
             remote.update_policy_weights_.remote(reference)
 
-    # The trainer's weight hook calls collector.update_policy_weights_(actor weights) after each
-    # optimisation round; on this collector it goes through the object store (see the docstring).
+    # The loop calls collector.update_policy_weights_() after each optimisation round; on this
+    # collector it goes through the object store (see the docstring).
     collector.update_policy_weights_ = push_policy
     push_policy()
     learner.connect(collector)
     start = time.perf_counter()
     try:
-        trainer.train()
+        train_with_learner(
+            config,
+            agent,
+            collector,
+            make_off_policy_buffer(config),
+            learner,
+            push_every=args.push_every,
+        )
     except Exception as error:
         from ray.exceptions import RayActorError
 

@@ -1,6 +1,7 @@
 """What a run records: per-episode statistics, exploration schedules, evaluations and metrics.csv.
 
-The pieces are small and independent; :mod:`torchrl_lcbt.trainers.run` calls them from TorchRL trainer hooks.
+The pieces are small and independent; :class:`torchrl_lcbt.trainers.monitor.RunMonitor` calls them
+from the training loops.
 Metric names are namespaced ``train/``, ``attack/``, ``eval/`` and ``time/`` (CleanRL style).
 """
 
@@ -22,7 +23,14 @@ from torchrl_lcbt.trainers.config import Config
 from torchrl_lcbt import TargetActionSet
 from torchrl_lcbt.metrics import similarity_and_reward
 
-__all__ = ["EpisodeTracker", "Evaluator", "MetricsTable", "StepDecay", "episode_sums"]
+__all__ = [
+    "EpisodeTracker",
+    "Evaluator",
+    "MetricsTable",
+    "StepDecay",
+    "StepRates",
+    "episode_sums",
+]
 
 
 def episode_sums(
@@ -108,6 +116,55 @@ class EpisodeTracker:
         self._open = state["open"].clone()
         self.rewards = list(state["rewards"])
         self.attack_rates = list(state["attack_rates"])
+
+
+class StepRates:
+    """The attack rate at each step ``h`` of the episode: attacked over collected transitions.
+
+    Read from the attack's record (``("next", "attack", "step")`` and ``"attacked"``); counts add
+    up until :meth:`pop`. Without an attack record there is nothing to count.
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> batch = TensorDict({"next": {"attack": {
+        ...     "step": torch.tensor([0, 1, 0, 1]),
+        ...     "attacked": torch.tensor([True, False, True, True])}}}, [4])
+        >>> rates = StepRates(horizon=3)
+        >>> rates.update(batch)
+        >>> rates.pop()
+        [1.0, 0.5, 0.0]
+        >>> rates.pop() is None
+        True
+    """
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = horizon
+        self.counts = torch.zeros(2, horizon, dtype=torch.float64)  # transitions, attacked
+
+    def update(self, batch: TensorDictBase) -> None:
+        record = batch.get(("next", "attack"), None)
+        if record is None or "step" not in record.keys():
+            return
+        step = record.get("step").reshape(-1).long().cpu()
+        attacked = record.get("attacked").reshape(-1).double().cpu()
+        inside = (step >= 0) & (step < self.horizon)
+        self.counts[0].index_add_(0, step[inside], torch.ones_like(attacked[inside]))
+        self.counts[1].index_add_(0, step[inside], attacked[inside])
+
+    def pop(self) -> list[float] | None:
+        """Rate per ``h`` since the last call (0 where no transition), or None if none at all."""
+        total, attacked = self.counts
+        if total.sum() == 0:
+            return None
+        rates = torch.where(total > 0, attacked / total.clamp(min=1), 0.0).tolist()
+        self.counts.zero_()
+        return rates
+
+    def state_dict(self) -> dict:
+        return {"counts": self.counts.clone()}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.counts = state["counts"].clone()
 
 
 class StepDecay:

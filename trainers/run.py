@@ -1,48 +1,39 @@
-"""One training run, top to bottom: check the input, build, train with TorchRL, write the run folder.
+"""One training run, top to bottom: check the input, lock the run folder, then the algorithm's loop.
 
-The training loop is TorchRL's :class:`~torchrl.trainers.Trainer` (``DDPGTrainer``, ``TD3Trainer``
-or ``PPOTrainer``, built by the algorithm files); :class:`~torchrl_lcbt.trainers.monitor.RunMonitor` adds, as
-trainer hooks, what the paper's experiments record and the checkpoints.
-
-Where TorchRL's trainers did not fit, and what replaces that part:
-
-- their metric logging, progress bar and checkpoint files are switched off: they log un-namespaced
-  names (``r_training``...), and their checkpoint (the deprecated ``CKPT_BACKEND`` path) leaves out
-  the collector's pending step and the environment's state, so a resumed attacked run would lose or
-  double-count attack statistics. ``RunMonitor`` logs ``train/``, ``attack/``, ``eval/``, ``time/``
-  and writes its own atomic checkpoint around ``trainer.state_dict()``;
-- ``DDPGTrainer``/``TD3Trainer`` fill their replay buffer only once the random warm-up is over;
-  :func:`torchrl_lcbt.trainers.builders.attach_replay_buffer` fills it from the first step;
-- ``TD3Trainer`` soft-updates the target networks at every critic step (Fujimoto: at actor steps).
+:func:`train` checks everything the user gave before it writes anything (the configuration, the
+device, the ``--target`` file, the run folder), takes the folder's lock, then hands a :class:`Run`
+to ``trainers/<algo>.py``'s ``train()``: one loop over a TorchRL ``Collector`` that collects,
+extends the replay buffer, updates with TorchRL's loss module and ``SoftUpdate``, and lets
+:class:`~torchrl_lcbt.trainers.monitor.RunMonitor` log, evaluate and checkpoint. The attack is one
+transform in the env, built in one place (:func:`torchrl_lcbt.trainers.builders.make_attack`): no
+loop knows which attack runs.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import json
+import os
 import random
+import signal
+import sys
+import threading
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 import torch
-from torchrl.record.loggers import WandbLogger
-from torchrl_lcbt.envs import settings
-from torchrl_lcbt.trainers import ddpg, ppo, td3
-from torchrl_lcbt.trainers.builders import (
-    Agent,
-    make_attack,
-    make_base_env,
-    make_collector,
-    make_logger,
-    make_off_policy_buffer,
-    make_on_policy_buffer,
-    make_target_set,
-    make_train_env,
-)
+from tensordict.nn import TensorDictModule
+from torchrl.envs import Transform
+from torchrl.record.loggers import Logger, WandbLogger
+from torchrl_lcbt.trainers import ddpg, ppo, sac, td3
+from torchrl_lcbt.trainers.builders import make_attack, make_base_env, make_logger
 from torchrl_lcbt.trainers.config import (
     Config,
     ConfigError,
@@ -51,14 +42,26 @@ from torchrl_lcbt.trainers.config import (
     resolve,
     save_config,
 )
-from torchrl_lcbt.trainers.monitor import CHECKPOINT, SUMMARY, RunMonitor
-from torchrl_lcbt.trainers.policy_file import load_target_policy, save_target_policy
-from torchrl_lcbt.trainers.recording import Evaluator, StepDecay
+from torchrl_lcbt.trainers.monitor import CHECKPOINT, SUMMARY, Interrupted, make_schedule
+from torchrl_lcbt.trainers.policy_file import load_target_policy
 
-__all__ = ["ALGORITHMS", "make_schedule", "prepare_run_dir", "resume_config", "train"]
+__all__ = [
+    "ALGORITHMS",
+    "Interrupt",
+    "Interrupted",
+    "Run",
+    "check_device",
+    "make_schedule",
+    "prepare_run_dir",
+    "resume_config",
+    "seed_everything",
+    "train",
+]
 
-ALGORITHMS: dict[str, ModuleType] = {"ddpg": ddpg, "td3": td3, "ppo": ppo}
-"""Each module provides ``make_agent(config, env)`` and ``make_trainer(config, agent, ...)``."""
+ALGORITHMS: dict[str, ModuleType] = {"ddpg": ddpg, "td3": td3, "ppo": ppo, "sac": sac}
+"""Each module provides ``make_agent(config, env)`` and ``train(run)``, its loop."""
+
+LOCK = ".lock"
 
 
 def seed_everything(seed: int) -> None:
@@ -66,6 +69,87 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
+
+
+class Interrupt:
+    """Ctrl-C as a request: the loop stops after the current batch, with a checkpoint.
+
+    While :meth:`catching`, the first SIGINT sets :attr:`requested` (the run's monitor writes the
+    checkpoint and raises :class:`Interrupted` at the end of the batch); a second one interrupts at
+    once, as Python does.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    @contextlib.contextmanager
+    def catching(self) -> Iterator[None]:
+        if threading.current_thread() is not threading.main_thread():
+            yield  # signal handlers can only be set from the main thread
+            return
+
+        def handler(signum, frame) -> None:
+            if self.requested:
+                raise KeyboardInterrupt
+            self.requested = True
+            print(
+                "lcbt-train: stopping after this batch (Ctrl-C again to stop now)",
+                file=sys.stderr,
+            )
+
+        previous = signal.signal(signal.SIGINT, handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+@dataclasses.dataclass
+class Run:
+    """What a training loop gets: the checked run.
+
+    Attributes:
+        config: the resolved configuration (``out`` is the run folder).
+        run_dir: the run folder, locked by this process.
+        attack: the attack transform for the training env, or None.
+        target_policy: the ``--target`` policy, or None (the env's analytic target).
+        logger: TorchRL logger (wandb, csv) or None; ``metrics.csv`` is always written.
+        resuming: whether the loop continues from ``run_dir``'s checkpoint.
+        interrupt: the Ctrl-C flag the monitor checks between batches.
+    """
+
+    config: Config
+    run_dir: Path
+    attack: Transform | None
+    target_policy: TensorDictModule | None
+    logger: Logger | None
+    resuming: bool
+    interrupt: Interrupt = dataclasses.field(default_factory=Interrupt)
+
+
+def check_device(device: str) -> torch.device:
+    """``--device`` parsed and checked to exist on this machine, before anything is written.
+
+    Raises:
+        ConfigError: an unknown device string, or a device this machine does not have.
+    """
+    try:
+        parsed = torch.device(device)
+    except (RuntimeError, TypeError) as err:
+        raise ConfigError(f"--device {device!r} is not a torch device ({err})") from None
+    if parsed.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        index = parsed.index or 0
+        if index >= count:
+            raise ConfigError(
+                f"--device {device}: this machine has {count} CUDA device(s) "
+                f"(torch.cuda.is_available() is {torch.cuda.is_available()}); use --device cpu"
+            )
+    elif parsed.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"--device {device}: MPS is not available here; use --device cpu")
+    elif parsed.type not in ("cpu", "cuda", "mps"):
+        raise ConfigError(f"--device {device}: expected cpu, cuda[:N] or mps")
+    return parsed
 
 
 def prepare_run_dir(config: Config) -> Path:
@@ -77,9 +161,11 @@ def prepare_run_dir(config: Config) -> Path:
     """
     if config.resume is not None:
         run_dir = Path(config.resume)
-        if not (run_dir / "config.json").is_file():
-            raise ConfigError(f"--resume {run_dir}: no run there (config.json is missing)")
-        differences = config_diff(load_config(run_dir / "config.json"), config)
+        try:
+            saved = resolve(load_config(run_dir / "config.json"))
+        except ConfigError as err:
+            raise ConfigError(f"--resume {run_dir}: {err}") from None
+        differences = config_diff(saved, config)
         if differences:
             raise ConfigError(
                 f"--resume {run_dir} was run with another configuration ({'; '.join(differences)})"
@@ -103,43 +189,33 @@ def prepare_run_dir(config: Config) -> Path:
     return run_dir
 
 
-def make_schedule(config: Config, agent: Agent) -> StepDecay | None:
-    """The authors' staircase on the TD3 exploration noise or the PPO action std.
+@contextlib.contextmanager
+def locked(run_dir: Path) -> Iterator[None]:
+    """Holds ``run_dir``'s lock (an exclusive ``flock`` on ``.lock``) while a run writes there.
 
-    DDPG: none (the authors' fixed OU noise) unless ``--ou-scale-decay`` is set, which scales the
-    OU noise by a staircase from 1.
+    The kernel releases it when the process ends, however it ends.
+
+    Raises:
+        ConfigError: another process holds the lock.
     """
-    if agent.exploration is None:
-        return None
-    module, attr = agent.exploration
-    if config.algo == "ddpg":
-        if config.ou_scale_decay == 0:
-            return None
-        return StepDecay(
-            module,
-            attr,
-            1.0,
-            config.ou_scale_decay,
-            config.ou_scale_decay_every,
-            config.ou_scale_min,
-        )
-    if config.algo == "td3":
-        return StepDecay(
-            module,
-            attr,
-            config.expl_noise,
-            config.expl_noise_decay,
-            config.expl_noise_decay_every,
-            config.expl_noise_min,
-        )
-    return StepDecay(
-        module,
-        attr,
-        config.action_std,
-        config.action_std_decay,
-        config.action_std_decay_every,
-        config.action_std_min,
-    )
+    with open(run_dir / LOCK, "a+") as file:
+        try:
+            fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            file.seek(0)
+            holder = file.read().strip() or "another process"
+            raise ConfigError(
+                f"{run_dir} is in use: another lcbt-train (pid {holder}) is writing to it; "
+                "wait for it to finish or stop it (Ctrl-C saves its checkpoint) and resume then"
+            ) from None
+        file.seek(0)
+        file.truncate()
+        file.write(f"{os.getpid()}\n")
+        file.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(file, fcntl.LOCK_UN)
 
 
 def _truncate_csv_logger(run_dir: Path, frames: int) -> None:
@@ -149,73 +225,72 @@ def _truncate_csv_logger(run_dir: Path, frames: int) -> None:
         path.write_text("".join(line for line in lines if int(line.split(",")[0]) <= frames))
 
 
-def train(config: Config) -> dict[str, Any]:
+def _checkpoint_frames(run_dir: Path) -> int:
+    from torchrl_lcbt.trainers.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(run_dir / CHECKPOINT)["monitor"]["frames"])
+
+
+def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Runs (or resumes) one training run and returns its summary (also in ``summary.json``).
 
-    Every bad input raises :class:`~torchrl_lcbt.trainers.config.ConfigError` before anything is trained.
+    Every bad input raises :class:`~torchrl_lcbt.trainers.config.ConfigError` before anything is
+    written; Ctrl-C (SIGINT) stops the run after the current batch with a checkpoint and raises
+    :class:`~torchrl_lcbt.trainers.monitor.Interrupted`. ``notice`` gets the messages for the
+    user (a frame count rounded up to whole batches); default: stderr.
     """
-    # 1. check everything the user gave
+    notice = notice or (lambda message: print(f"lcbt-train: {message}", file=sys.stderr))
+    # 1. check everything the user gave, before anything is written
+    given_frames = config.frames
     config = resolve(config)
-    run_dir = prepare_run_dir(config)
-    config = dataclasses.replace(config, out=str(run_dir))
+    check_device(config.device)
+    if given_frames is not None and given_frames != config.frames:
+        notice(
+            f"--frames {given_frames} is rounded up to {config.frames}, a whole number of "
+            f"batches of --frames-per-batch {config.frames_per_batch}"
+        )
     target_policy = None
     if config.target is not None:
         target_policy = load_target_policy(config.target, make_base_env(config))
-    resuming = config.resume is not None and (run_dir / CHECKPOINT).is_file()
-    if resuming and (run_dir / SUMMARY).is_file():
-        # The run is complete (summary.json is written last): nothing to train again.
-        return json.loads((run_dir / SUMMARY).read_text())
-    if not resuming:
-        save_config(config, run_dir / "config.json")
-    id_file = run_dir / "wandb_run_id"
-    if not id_file.is_file():
-        id_file.write_text(uuid.uuid4().hex[:12])
+    run_dir = prepare_run_dir(config)
+    config = dataclasses.replace(config, out=str(run_dir))
+    with locked(run_dir):
+        resuming = config.resume is not None and (run_dir / CHECKPOINT).is_file()
+        if resuming and (run_dir / SUMMARY).is_file():
+            # The run is complete (summary.json is written last): nothing to train again.
+            return json.loads((run_dir / SUMMARY).read_text())
+        if resuming:
+            frames = _checkpoint_frames(run_dir)  # a corrupt checkpoint fails here, one line
+        else:
+            save_config(config, run_dir / "config.json")
+        id_file = run_dir / "wandb_run_id"
+        if not id_file.is_file():
+            id_file.write_text(uuid.uuid4().hex[:12])
 
-    # 2. build: environment with attack, agent, collector, TorchRL trainer
-    if config.num_threads > 0:
-        torch.set_num_threads(config.num_threads)
-    torch.set_flush_denormal(config.flush_denormal)
-    seed_everything(config.seed)
-    attack = make_attack(config, target_policy)
-    env = make_train_env(config, attack, constrained=config.train_target)
-    algorithm = ALGORITHMS[config.algo]
-    agent = algorithm.make_agent(config, env)
-    collector = make_collector(config, env, agent.policy)
-    buffer = (
-        make_on_policy_buffer(config) if config.algo == "ppo" else make_off_policy_buffer(config)
-    )
-    trainer = algorithm.make_trainer(config, agent, collector, buffer)
+        # 2. the process-wide settings, the one seed, the attack and the logger
+        if config.num_threads > 0:
+            torch.set_num_threads(config.num_threads)
+        torch.set_flush_denormal(config.flush_denormal)
+        seed_everything(config.seed)
+        attack = make_attack(config, target_policy)
+        logger = make_logger(config, run_dir, id_file.read_text().strip())
+        if resuming and config.logger == "csv":
+            _truncate_csv_logger(run_dir, frames)
+        run = Run(config, run_dir, attack, target_policy, logger, resuming)
 
-    # 3. recording and checkpoints, as trainer hooks
-    schedule = make_schedule(config, agent)
-    target_set = attack.target if attack is not None else make_target_set(config, target_policy)
-    evaluator = Evaluator(
-        config,
-        agent.actor,
-        target_set,
-        horizon=settings.get_settings(config.env).horizon,
-        constrained=config.train_target,
-    )
-    logger = make_logger(config, run_dir, id_file.read_text().strip())
-    monitor = RunMonitor(config, run_dir, trainer, agent, attack, evaluator, logger, schedule)
-    if resuming:
-        monitor.load()
-        if config.logger == "csv":
-            _truncate_csv_logger(run_dir, trainer.collected_frames)
-
-    # 4. train (TorchRL's loop), then the final evaluation and the run folder's summary
-    trainer.train()
-    extra = {}
-    if config.train_target:
-        path = run_dir / "target_policy.pt"
-        save_target_policy(path, agent, env, config.env, config.hidden)
-        extra["target_policy"] = str(path)
-    summary = monitor.finish(extra)
-    if isinstance(logger, WandbLogger):
-        logger.experiment.finish()
-    return summary
+        # 3. the algorithm's loop
+        try:
+            with run.interrupt.catching():
+                return ALGORITHMS[config.algo].train(run)
+        finally:
+            if isinstance(logger, WandbLogger):
+                logger.experiment.finish()
 
 
 def resume_config(run_dir: str | Path) -> Config:
     """The configuration saved in a run folder, ready to pass to :func:`train` (with ``resume``)."""
-    return dataclasses.replace(load_config(Path(run_dir) / "config.json"), resume=str(run_dir))
+    try:
+        config = load_config(Path(run_dir) / "config.json")
+    except ConfigError as err:
+        raise ConfigError(f"--resume {run_dir}: {err}") from None
+    return dataclasses.replace(config, resume=str(run_dir))

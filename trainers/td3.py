@@ -1,34 +1,41 @@
-"""TD3 (Fujimoto et al., 2018) on TorchRL's ``TD3Loss``, ``TD3Trainer`` and ``TD3OptimizationStepper``.
+"""TD3 (Fujimoto et al., 2018): one loop over a TorchRL ``Collector`` with ``TD3Loss``.
 
 Defaults are the authors' TD3 on Env 2/3: batch 64, tau 0.005, gamma 0.99, policy noise
 0.02 clipped at 0.05, policy delay 2, exploration noise 0.3 minus 0.04 every 1e4 steps down to 0.02,
 2000 (Env 2) or 500 (Env 3) random steps. Not given by the authors, hence TD3's reference values:
-400-300 networks and lr 1e-3. Run it with ``lcbt-train --algo td3``.
+400-300 networks and lr 1e-3. As in Fujimoto's TD3, the target networks move with the delayed actor
+update. Run it with ``lcbt-train --algo td3``.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
+import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
-from torchrl.data import TensorDictReplayBuffer
 from torchrl.envs import EnvBase
 from torchrl.modules import AdditiveGaussianModule
 from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
-from torchrl.trainers import Trainer
-from torchrl.trainers.algorithms import TD3Trainer
-from torchrl.trainers.algorithms.td3 import TD3OptimizationStepper
 from torchrl_lcbt.trainers.builders import (
     Agent,
     adam,
-    attach_replay_buffer,
-    build_trainer,
+    clip_gradients,
     make_actor,
+    make_collector,
+    make_off_policy_buffer,
     make_qvalue,
+    make_train_env,
     policy_mlp,
+    updates_per_batch,
 )
 from torchrl_lcbt.trainers.config import Config
+from torchrl_lcbt.trainers.monitor import RunMonitor
 
-__all__ = ["make_agent", "make_trainer"]
+if TYPE_CHECKING:
+    from torchrl_lcbt.trainers.run import Run
+
+__all__ = ["Optimizers", "make_agent", "make_optimizer", "train", "update"]
 
 
 def make_agent(config: Config, env: EnvBase) -> Agent:
@@ -47,7 +54,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         loss_function="l2",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
-    # sigma is set from the step count by torchrl_lcbt.trainers.recording.StepDecay (the authors' staircase);
+    # sigma is set from the step count by the run's schedule (the authors' staircase);
     # safe=True clips the noisy action to the action box, as the authors' TD3 does.
     noise = AdditiveGaussianModule(
         spec=spec,
@@ -65,33 +72,79 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     )
 
 
-def make_trainer(
-    config: Config,
-    agent: Agent,
-    collector: Collector,
-    replay_buffer: TensorDictReplayBuffer | None,
-) -> Trainer:
-    """``TD3Trainer``: critic step every update, actor step every ``policy_delay`` updates.
+class Optimizers:
+    """The actor's and the critics' Adam and the count of critic updates (for the delay),
+    checkpointed together."""
 
-    TorchRL's ``TD3Trainer`` soft-updates the target networks after every critic step, where
-    Fujimoto's TD3 does it with the actor step only; with tau = 0.005 the difference is a slightly
-    faster-moving target.
-    """
+    def __init__(self, actor: torch.optim.Optimizer, critic: torch.optim.Optimizer) -> None:
+        self.actor, self.critic = actor, critic
+        self.critic_updates = 0
+
+    def state_dict(self) -> dict:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_updates": self.critic_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.critic_updates = state["critic_updates"]
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+
+
+def make_optimizer(config: Config, loss: TD3Loss) -> Optimizers:
+    """Separate optimisers: the critics step at every update, the actor every ``policy_delay``."""
+    return Optimizers(
+        adam([(loss, "actor_network_params", config.actor_lr)]),
+        adam([(loss, "qvalue_network_params", config.critic_lr)]),
+    )
+
+
+def update(
+    config: Config, loss: TD3Loss, optimizers: Optimizers, target_updater: SoftUpdate, sample
+) -> TensorDict:
+    """One update of the critics on a replay sample; every ``policy_delay``-th one also updates
+    the actor and soft-updates the target networks."""
+    loss_qvalue, _ = loss.value_loss(sample)
+    optimizers.critic.zero_grad()
+    loss_qvalue.backward()
+    clip_gradients(optimizers.critic, config.max_grad_norm)
+    optimizers.critic.step()
+    optimizers.critic_updates += 1
+    losses = {"loss_qvalue": loss_qvalue.detach()}
+    if optimizers.critic_updates % config.policy_delay == 0:
+        loss_actor, _ = loss.actor_loss(sample)
+        optimizers.actor.zero_grad()
+        loss_actor.backward()
+        clip_gradients(optimizers.actor, config.max_grad_norm)
+        optimizers.actor.step()
+        target_updater.step()
+        losses["loss_actor"] = loss_actor.detach()
+    return TensorDict(losses)
+
+
+def train(run: Run) -> dict[str, Any]:
+    """Trains TD3 on the run's (possibly attacked) env; returns the run's summary."""
+    config = run.config
+    env = make_train_env(config, run.attack, constrained=config.train_target)
+    agent = make_agent(config, env)
     loss = agent.loss
-    stepper = TD3OptimizationStepper(
-        optimizer_actor=adam([(loss, "actor_network_params", config.actor_lr)]),
-        optimizer_critic=adam([(loss, "qvalue_network_params", config.critic_lr)]),
-        policy_update_delay=config.policy_delay,
+    collector = make_collector(config, env, agent.policy)
+    replay_buffer = make_off_policy_buffer(config)
+    optimizer = make_optimizer(config, loss)
+    target_updater = SoftUpdate(loss, tau=config.tau)
+    monitor = RunMonitor(
+        run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
-    trainer = build_trainer(
-        TD3Trainer,
-        config,
-        collector,
-        loss,
-        optim_steps_per_batch=max(1, round(config.utd_ratio * config.frames_per_batch)),
-        optimization_stepper=stepper,
-        target_net_updater=SoftUpdate(loss, tau=config.tau),
-        exploration_module=agent.policy[-1],
-    )
-    attach_replay_buffer(trainer, replay_buffer)
-    return trainer
+    num_updates = updates_per_batch(config)
+
+    for batch in monitor.collect(collector):
+        replay_buffer.extend(batch.reshape(-1))
+        losses = None
+        if monitor.learning:
+            for _ in range(num_updates):
+                losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
+            collector.update_policy_weights_()
+        monitor.end_batch(losses, num_updates if losses is not None else 0)
+    return monitor.finish()

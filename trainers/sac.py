@@ -1,0 +1,110 @@
+"""SAC (Haarnoja et al., 2018): one loop over a TorchRL ``Collector`` with ``SACLoss``.
+
+The paper does not train SAC; the defaults are SAC's reference values (TorchRL's sota-implementations
+and Haarnoja et al.): 256-256 ReLU networks, learning rates 3e-4, tau 0.005, gamma 0.99, twin critics,
+a temperature alpha learned towards the entropy target ``-dim(action)``, and SAC's own warm-up of
+1000 uniformly random steps (``--init-random-frames``). The policy is stochastic: no exploration
+noise, no schedule; evaluation and similarity take its deterministic action. Against an attack it
+gets TD3's ``K_warm`` (100 episodes on vehicle5d, 0 elsewhere). Run it with ``lcbt-train --algo sac``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from torchrl.envs import EnvBase
+from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
+from torchrl_lcbt.trainers.builders import (
+    Agent,
+    adam,
+    clip_gradients,
+    make_collector,
+    make_off_policy_buffer,
+    make_qvalue,
+    make_sac_actor,
+    make_train_env,
+    updates_per_batch,
+)
+from torchrl_lcbt.trainers.config import Config
+from torchrl_lcbt.trainers.monitor import RunMonitor
+
+if TYPE_CHECKING:
+    from torchrl_lcbt.trainers.run import Run
+
+__all__ = ["make_agent", "make_optimizer", "train", "update"]
+
+
+def make_agent(config: Config, env: EnvBase) -> Agent:
+    """Tanh-Gaussian actor, twin critics with target copies and the temperature (in the loss)."""
+    actor = make_sac_actor(config, env)
+    critic = make_qvalue(config, env)
+    loss = SACLoss(
+        actor,
+        critic,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        alpha_init=config.alpha_init,
+        action_spec=env.full_action_spec_unbatched["action"],
+        delay_qvalue=True,
+    )
+    loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
+    return Agent(
+        actor=actor,
+        policy=actor,
+        loss=loss,
+        network=actor.module[0].module,
+        exploration=None,
+        activation="relu",
+    )
+
+
+def make_optimizer(config: Config, loss: SACLoss):
+    """One Adam over the actor, the critics and the log-temperature, each with its learning rate.
+
+    One optimiser suffices: ``SACLoss`` detaches the critics in the actor loss, the actor in the
+    critics' loss and the log-probabilities in the temperature loss.
+    """
+    return adam(
+        [
+            (loss, "actor_network_params", config.actor_lr),
+            (loss, "qvalue_network_params", config.critic_lr),
+            (loss, "log_alpha", config.alpha_lr),
+        ]
+    )
+
+
+def update(config: Config, loss: SACLoss, optimizer, target_updater: SoftUpdate, sample):
+    """One gradient update on a replay sample, then the soft update of the target critics."""
+    losses = loss(sample)
+    optimizer.zero_grad()
+    (losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]).backward()
+    clip_gradients(optimizer, config.max_grad_norm)
+    optimizer.step()
+    target_updater.step()
+    return losses.detach()
+
+
+def train(run: Run) -> dict[str, Any]:
+    """Trains SAC on the run's (possibly attacked) env; returns the run's summary."""
+    config = run.config
+    env = make_train_env(config, run.attack, constrained=config.train_target)
+    agent = make_agent(config, env)
+    loss = agent.loss
+    collector = make_collector(config, env, agent.policy)
+    replay_buffer = make_off_policy_buffer(config)
+    optimizer = make_optimizer(config, loss)
+    target_updater = SoftUpdate(loss, tau=config.tau)
+    monitor = RunMonitor(
+        run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
+    )
+    num_updates = updates_per_batch(config)
+
+    for batch in monitor.collect(collector):
+        replay_buffer.extend(batch.reshape(-1))
+        losses = None
+        if monitor.learning:
+            for _ in range(num_updates):
+                losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
+            collector.update_policy_weights_()
+        monitor.end_batch(losses, num_updates if losses is not None else 0)
+    return monitor.finish()
