@@ -167,3 +167,113 @@ def test_trainers_cli_resume_after_kill(tmp_path):
     lines = (out / "metrics.csv").read_text().splitlines()[1:]
     frames = [int(line.split(",")[0]) for line in lines]
     assert frames == sorted(set(frames))  # no row lost or repeated across the kill
+
+
+def test_trainers_cli_help_shows_only_the_agents_options(capsys):
+    """--help lists the common options and those of --algo's agent only, each default once."""
+    assert main(["--algo", "td3", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--expl-noise" in text and "--policy-delay" in text and "--batch-size" in text
+    assert "--ou-theta" not in text and "--clip-epsilon" not in text and "--alpha-lr" not in text
+    assert "--env" in text and "--preset" in text and "--wandb-group" in text
+    assert "(default: None)" not in text
+    assert all(line.count("(default") <= 1 for line in text.splitlines())
+    assert main(["--algo", "ppo", "-h"]) == 0
+    text = capsys.readouterr().out
+    assert "--clip-epsilon" in text and "--expl-noise" not in text and "--utd-ratio" not in text
+
+
+def test_trainers_cli_stdout_is_the_json_summary_alone(tmp_path):
+    """lcbt-train ... | python -c 'json.load(sys.stdin)' works: logs and the bar go to stderr."""
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "torchrl_lcbt.trainers.cli", "--attack", "lcbt", *TINY]
+    command = [c for c in command if c != "--no-progress-bar"] + ["--out", str(out)]
+    env = {**os.environ, "WANDB_MODE": "disabled"}
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout) == json.loads((out / "summary.json").read_text())
+    assert "evaluating" in done.stderr  # the bar says when it evaluates
+
+
+def test_trainers_cli_resume_of_corrupt_run_files_is_one_line(tmp_path, capsys):
+    """--resume on a corrupt config.json, a truncated checkpoint.pt or a checkpoint of the
+    TorchRL-trainer versions is one line naming the file (no traceback, nothing trained)."""
+    out = tmp_path / "run"
+    assert main(["--attack", "oracle", *TINY, "--frames", "50", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (out / "summary.json").unlink()  # as if killed before the end
+    config = (out / "config.json").read_text()
+    (out / "config.json").write_text(config[: len(config) // 2])
+    line = _error(capsys, ["--resume", str(out)])
+    assert f"{out / 'config.json'} is not a run configuration" in line
+    (out / "config.json").write_text(config)
+    checkpoint = (out / "checkpoint.pt").read_bytes()
+    (out / "checkpoint.pt").write_bytes(checkpoint[: len(checkpoint) // 2])
+    assert f"{out / 'checkpoint.pt'} is not a readable checkpoint" in _error(
+        capsys, ["--resume", str(out)]
+    )
+    torch.save({"trainer": {}, "carrier": None}, out / "checkpoint.pt")
+    line = _error(capsys, ["--resume", str(out)])
+    assert "was written by an older lcbt-train" in line and "start a new run" in line
+
+
+def test_trainers_cli_unavailable_device_writes_nothing_and_resume_may_change_it(
+    tmp_path, capsys, monkeypatch
+):
+    """A device this machine lacks is refused before the run folder exists; --device is a
+    runtime option, so a run may resume on another device."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    out = tmp_path / "run"
+    line = _error(capsys, ["--device", "cuda", *TINY, "--out", str(out)])
+    assert "--device cuda: this machine has 0 CUDA device(s)" in line and "use --device cpu" in line
+    assert not out.exists()
+    assert "is not a torch device" in _error(capsys, ["--device", "gpu0", "--out", str(out)])
+    assert main([*TINY, "--frames", "50", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (out / "summary.json").unlink()
+    assert main(["--resume", str(out), "--device", "cpu:0"]) == 0
+
+
+def test_trainers_cli_locked_run_folder_refuses_a_second_writer(tmp_path, capsys):
+    """While a run writes to its folder (its lock held), a --resume of that folder is refused."""
+    import fcntl
+
+    out = tmp_path / "run"
+    assert main([*TINY, "--frames", "50", "--out", str(out)]) == 0
+    capsys.readouterr()
+    (out / "summary.json").unlink()
+    with open(out / ".lock", "w") as holder:
+        fcntl.flock(
+            holder, fcntl.LOCK_EX | fcntl.LOCK_NB
+        )  # another lcbt-train, as the kernel sees it
+        holder.write("4242\n")
+        holder.flush()
+        line = _error(capsys, ["--resume", str(out)])
+    assert f"{out} is in use: another lcbt-train (pid 4242) is writing to it" in line
+    assert main(["--resume", str(out)]) == 0  # released: the resume runs
+
+
+@pytest.mark.slow
+def test_trainers_cli_ctrl_c_saves_a_checkpoint_and_exits_130(tmp_path):
+    """Ctrl-C (SIGINT) stops lcbt-train after the batch with a checkpoint, prints how to resume
+    and exits 130; the resumed run finishes."""
+    out = tmp_path / "run"
+    env = {**os.environ, "WANDB_MODE": "disabled"}
+    command = [sys.executable, "-m", "torchrl_lcbt.trainers.cli", "--attack", "lcbt", *TINY]
+    command += ["--frames", "2000", "--checkpoint-interval", "1000", "--out", str(out)]
+    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 200
+        while not (out / "metrics.csv").exists() and time.monotonic() < deadline:
+            assert process.poll() is None, process.stderr.read().decode()
+            time.sleep(0.2)
+        process.send_signal(signal.SIGINT)
+        stdout, stderr = process.communicate(timeout=200)
+    finally:
+        process.kill()
+    assert process.returncode == 130, stderr.decode()
+    assert stdout == b""
+    assert f"lcbt-train --resume {out} continues the run" in stderr.decode()
+    assert "Traceback" not in stderr.decode()
+    assert (out / "checkpoint.pt").is_file() and not (out / "summary.json").exists()
+    assert main(["--resume", str(out)]) == 0

@@ -76,7 +76,7 @@ def _scalar(annotation):
 def _add(group, field: dataclasses.Field, annotation, doc: str) -> None:
     flag = "--" + field.name.replace("_", "-")
     default = field.default
-    if default not in (None, (), False, True) and "default" not in doc:
+    if doc != argparse.SUPPRESS and default not in (None, (), False, True) and "default" not in doc:
         doc = f"{doc} (default: {default})"
     kwargs: dict[str, Any] = {"dest": field.name, "help": doc, "default": argparse.SUPPRESS}
     kind = _scalar(annotation)
@@ -97,8 +97,13 @@ def build_parser(algo: str | None = None) -> argparse.ArgumentParser:
     """The parser of every option; its help shows the common options and ``algo``'s groups."""
     parser = _Parser(
         prog="lcbt-train",
+        usage="lcbt-train [--algo {"
+        + ",".join(ALGOS)
+        + "}] [--env ENV] [--attack ATTACK] [options]",
         description=(Config.__doc__ or "").strip()
-        + " Each agent's own options: lcbt-train --algo {" + ",".join(ALGOS) + "} --help.",
+        + " Each agent's own options: lcbt-train --algo {"
+        + ",".join(ALGOS)
+        + "} --help.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     hints = typing.get_type_hints(Config)
@@ -111,12 +116,13 @@ def build_parser(algo: str | None = None) -> argparse.ArgumentParser:
         group_name = grouped.get(field.name)
         if group_name is None:
             _add(common, field, hints[field.name], docs.get(field.name, ""))
-            continue
-        if group_name not in groups:
-            title = f"{group_name.upper() if group_name in ALGOS else group_name} options"
-            groups[group_name] = parser.add_argument_group(title)
-        help_text = docs.get(field.name, "") if group_name in shown else argparse.SUPPRESS
-        _add(groups[group_name], field, hints[field.name], help_text)
+        elif group_name not in shown:  # accepted, not listed
+            _add(parser, field, hints[field.name], argparse.SUPPRESS)
+        else:
+            if group_name not in groups:
+                title = f"{group_name.upper() if group_name in ALGOS else group_name} options"
+                groups[group_name] = parser.add_argument_group(title)
+            _add(groups[group_name], field, hints[field.name], docs.get(field.name, ""))
     return parser
 
 
@@ -203,7 +209,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except KeyboardInterrupt:
         folder = config.resume or config.out if config is not None else None
-        hint = f": lcbt-train --resume {folder} continues from the last checkpoint" if folder else ""
+        hint = (
+            f": lcbt-train --resume {folder} continues from the last checkpoint" if folder else ""
+        )
         print(f"lcbt-train: interrupted{hint}", file=sys.stderr)
         return 130
     print(json.dumps(summary, indent=2))

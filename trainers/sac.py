@@ -52,7 +52,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         actor=actor,
         policy=actor,
         loss=loss,
-        network=actor.module[0].module,
+        network=actor.module[0][0].module,
         exploration=None,
         activation="relu",
     )

@@ -1,0 +1,421 @@
+"""What one training update and one attacked env step cost in ``lcbt-train``'s loops.
+
+Two measurements, each against a baseline run in this same process:
+
+* **update**: one gradient update of each algorithm as its loop in ``trainers/<algo>.py`` makes it
+  (replay sample, TorchRL loss module, backward, Adam step, ``SoftUpdate``; PPO: GAE and one
+  whole-batch minibatch step) against the same update written in plain PyTorch (CleanRL style:
+  tensors indexed by ``torch.randint``, the same networks copied, the same batch size, Adam with
+  the same learning rates). Blocks of ``--updates`` updates alternate between the two ``--repeats``
+  times; the figure is the ratio of the medians, ``train_update_ratio_vs_plain`` (target <= 1.25
+  for DDPG, TD3 and SAC).
+* **attack**: an env step of Env 1 with the LCBT attack against the same env unattacked (single
+  env, the paper's settings), after ``--grow`` attacked steps have grown the trees, and from it the
+  attack's share of training wall time at the paper's settings (1 env, one DDPG update per env
+  step): ``(attacked step - unattacked step) / (attacked step + DDPG update)`` (target <= 2 %).
+
+It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
+
+    python benchmarks/train_step.py            # about two minutes on an idle core
+    python benchmarks/train_step.py --quick    # a few seconds: a smoke run, writes nothing
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import os
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.nn import functional as F  # noqa: N812
+from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
+from torchrl.objectives import SoftUpdate
+from torchrl.objectives.value import GAE
+from torchrl_lcbt.envs import make_attack, make_env
+from torchrl_lcbt.trainers import ddpg, ppo, sac, td3
+from torchrl_lcbt.trainers.builders import (
+    adam,
+    make_collector,
+    make_off_policy_buffer,
+    make_on_policy_buffer,
+    make_train_env,
+)
+from torchrl_lcbt.trainers.config import Config, resolve
+
+ROOT = Path(__file__).resolve().parents[1]
+TARGETS = {"train_update_ratio_vs_plain": 1.25, "attack_share_of_training_paper": 0.02}
+ENVS = {"ddpg": "slider", "td3": "vehicle2d", "sac": "slider", "ppo": "slider"}
+"""The env each agent is timed on (one the paper trains it on; SAC: Env 1)."""
+
+
+def _config(algo: str) -> Config:
+    return resolve(Config(algo=algo, env=ENVS[algo], frames=2000, logger="none"))
+
+
+def _filled(config: Config, agent):
+    """A replay buffer holding ``config.frames`` collected transitions (DDPG, TD3, SAC)."""
+    env = make_train_env(config, None)
+    buffer = make_off_policy_buffer(config)
+    collector = make_collector(
+        Config(**{**vars(config), "init_random_frames": config.frames}), env, agent.policy
+    )
+    for batch in collector:
+        buffer.extend(batch.reshape(-1))
+    collector.shutdown()
+    return buffer
+
+
+def _tensors(buffer) -> dict[str, torch.Tensor]:
+    data = buffer[: len(buffer)]
+    return {
+        "obs": data["observation"],
+        "action": data["action"],
+        "reward": data["next", "reward"],
+        "next_obs": data["next", "observation"],
+        "terminated": data["next", "terminated"].float(),
+    }
+
+
+def _sample(data: dict[str, torch.Tensor], batch_size: int) -> dict[str, torch.Tensor]:
+    index = torch.randint(len(data["obs"]), (batch_size,))
+    return {name: value[index] for name, value in data.items()}
+
+
+def _soft_update(pairs: list[tuple[nn.Module, nn.Module]], tau: float) -> None:
+    with torch.no_grad():
+        for net, target in pairs:
+            for param, target_param in zip(net.parameters(), target.parameters()):
+                target_param.lerp_(param, tau)
+
+
+def _squash(low: float, high: float) -> Callable[[torch.Tensor], torch.Tensor]:
+    return lambda x: low + (high - low) * (torch.tanh(x) + 1) / 2
+
+
+# ----------------------------------------------------------------------------- the update pairs
+def ddpg_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``(ours, plain)``: one DDPG update each."""
+    env = make_train_env(config, None)
+    agent = ddpg.make_agent(config, env)
+    loss = agent.loss
+    buffer = _filled(config, agent)
+    optimizer = ddpg.make_optimizer(config, loss)
+    updater = SoftUpdate(loss, tau=config.tau)
+
+    def ours() -> None:
+        ddpg.update(config, loss, optimizer, updater, buffer.sample())
+
+    actor = copy.deepcopy(agent.network)
+    critic = copy.deepcopy(loss.value_network.module)
+    actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
+    squash = _squash(-1.0, 1.0)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr)
+    critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr)
+    data = _tensors(buffer)
+
+    def plain() -> None:
+        batch = _sample(data, config.batch_size)
+        with torch.no_grad():
+            next_q = critic_target(batch["next_obs"], squash(actor_target(batch["next_obs"])))
+            target = batch["reward"] + config.gamma * (1 - batch["terminated"]) * next_q
+        value_loss = F.mse_loss(critic(batch["obs"], batch["action"]), target)
+        critic_opt.zero_grad()
+        value_loss.backward()
+        critic_opt.step()
+        actor_loss = -critic(batch["obs"], squash(actor(batch["obs"]))).mean()
+        actor_opt.zero_grad()
+        actor_loss.backward()
+        actor_opt.step()
+        _soft_update([(actor, actor_target), (critic, critic_target)], config.tau)
+
+    return ours, plain
+
+
+def td3_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``(ours, plain)``: one TD3 update each (the actor and targets every second one)."""
+    env = make_train_env(config, None)
+    agent = td3.make_agent(config, env)
+    loss = agent.loss
+    buffer = _filled(config, agent)
+    optimizers = td3.make_optimizer(config, loss)
+    updater = SoftUpdate(loss, tau=config.tau)
+
+    def ours() -> None:
+        td3.update(config, loss, optimizers, updater, buffer.sample())
+
+    actor = copy.deepcopy(agent.network)
+    critics = nn.ModuleList(
+        [copy.deepcopy(loss.qvalue_network.module) for _ in range(2)]
+    )  # two critics of the same shape
+    actor_target, critics_target = copy.deepcopy(actor), copy.deepcopy(critics)
+    squash = _squash(-1.0, 1.0)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr)
+    critic_opt = torch.optim.Adam(critics.parameters(), lr=config.critic_lr)
+    data = _tensors(buffer)
+    count = [0]
+
+    def plain() -> None:
+        batch = _sample(data, config.batch_size)
+        with torch.no_grad():
+            noise = (torch.randn_like(batch["action"]) * config.policy_noise).clamp(
+                -config.noise_clip, config.noise_clip
+            )
+            next_action = (squash(actor_target(batch["next_obs"])) + noise).clamp(-1, 1)
+            next_q = torch.min(*(q(batch["next_obs"], next_action) for q in critics_target))
+            target = batch["reward"] + config.gamma * (1 - batch["terminated"]) * next_q
+        value_loss = sum(F.mse_loss(q(batch["obs"], batch["action"]), target) for q in critics)
+        critic_opt.zero_grad()
+        value_loss.backward()
+        critic_opt.step()
+        count[0] += 1
+        if count[0] % config.policy_delay == 0:
+            actor_loss = -critics[0](batch["obs"], squash(actor(batch["obs"]))).mean()
+            actor_opt.zero_grad()
+            actor_loss.backward()
+            actor_opt.step()
+            _soft_update([(actor, actor_target), (critics, critics_target)], config.tau)
+
+    return ours, plain
+
+
+def sac_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``(ours, plain)``: one SAC update each (twin critics, learned temperature)."""
+    env = make_train_env(config, None)
+    agent = sac.make_agent(config, env)
+    loss = agent.loss
+    buffer = _filled(config, agent)
+    optimizer = sac.make_optimizer(config, loss)
+    updater = SoftUpdate(loss, tau=config.tau)
+
+    def ours() -> None:
+        sac.update(config, loss, optimizer, updater, buffer.sample())
+
+    network = copy.deepcopy(agent.network)
+    extractor = copy.deepcopy(agent.actor.module[0][1].module)  # NormalParamExtractor
+    critics = nn.ModuleList([copy.deepcopy(loss.qvalue_network.module) for _ in range(2)])
+    critics_target = copy.deepcopy(critics)
+    log_alpha = torch.zeros(1, requires_grad=True)
+    target_entropy = -float(env.full_action_spec["action"].shape[-1])
+    actor_opt = torch.optim.Adam(network.parameters(), lr=config.actor_lr)
+    critic_opt = torch.optim.Adam(critics.parameters(), lr=config.critic_lr)
+    alpha_opt = torch.optim.Adam([log_alpha], lr=config.alpha_lr)
+    data = _tensors(buffer)
+
+    def act(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale = extractor(network(obs))
+        pre = loc + scale * torch.randn_like(loc)
+        action = torch.tanh(pre)
+        log_prob = torch.distributions.Normal(loc, scale).log_prob(pre)
+        log_prob = (log_prob - 2 * (math.log(2) - pre - F.softplus(-2 * pre))).sum(-1, True)
+        return action, log_prob
+
+    def plain() -> None:
+        batch = _sample(data, config.batch_size)
+        alpha = log_alpha.exp().detach()
+        with torch.no_grad():
+            next_action, next_log_prob = act(batch["next_obs"])
+            next_q = torch.min(*(q(batch["next_obs"], next_action) for q in critics_target))
+            next_value = next_q - alpha * next_log_prob
+            target = batch["reward"] + config.gamma * (1 - batch["terminated"]) * next_value
+        value_loss = sum(F.mse_loss(q(batch["obs"], batch["action"]), target) for q in critics)
+        critic_opt.zero_grad()
+        value_loss.backward()
+        critic_opt.step()
+        action, log_prob = act(batch["obs"])
+        q_pi = torch.min(*(q(batch["obs"], action) for q in critics))
+        actor_loss = (alpha * log_prob - q_pi).mean()
+        actor_opt.zero_grad()
+        actor_loss.backward()
+        actor_opt.step()
+        alpha_loss = -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+        alpha_opt.zero_grad()
+        alpha_loss.backward()
+        alpha_opt.step()
+        _soft_update([(critics, critics_target)], config.tau)
+
+    return ours, plain
+
+
+def ppo_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
+    """``(ours, plain)``: GAE over one collected batch, then one whole-batch PPO step each."""
+    env = make_train_env(config, None)
+    agent = ppo.make_agent(config, env)
+    loss = agent.loss
+    collector = make_collector(config, env, agent.policy)
+    batch = next(iter(collector))
+    collector.shutdown()
+    advantage = GAE(
+        gamma=config.gamma,
+        lmbda=config.gae_lambda,
+        value_network=loss.critic_network,
+        average_gae=False,
+    )
+    buffer = make_on_policy_buffer(config)
+    optimizer = adam(
+        [
+            (loss, "actor_network_params", config.actor_lr),
+            (loss, "critic_network_params", config.critic_lr),
+        ]
+    )
+
+    def ours() -> None:
+        with torch.no_grad():
+            advantage(batch)
+        buffer.extend(batch.reshape(-1))
+        for minibatch in buffer:
+            losses = loss(minibatch)
+            optimizer.zero_grad()
+            sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
+            optimizer.step()
+
+    mean_net = copy.deepcopy(agent.network)
+    value_net = copy.deepcopy(loss.critic_network.module)
+    std = float(config.action_std)
+    plain_opt = torch.optim.Adam(
+        [
+            {"params": mean_net.parameters(), "lr": config.actor_lr},
+            {"params": value_net.parameters(), "lr": config.critic_lr},
+        ]
+    )
+    flat = batch.reshape(-1)
+    obs, action = flat["observation"], flat["action"]
+    reward, next_obs = flat["next", "reward"], flat["next", "observation"]
+    done, terminated = flat["next", "done"].float(), flat["next", "terminated"].float()
+    old_log_prob = torch.distributions.Normal(torch.tanh(mean_net(obs)), std).log_prob(action)
+    old_log_prob = old_log_prob.sum(-1, True).detach()
+
+    def plain() -> None:
+        with torch.no_grad():  # GAE, backwards over the batch
+            value, next_value = value_net(obs), value_net(next_obs)
+            delta = reward + config.gamma * (1 - terminated) * next_value - value
+            gae, advantages = torch.zeros_like(delta[0]), torch.zeros_like(delta)
+            for t in range(len(delta) - 1, -1, -1):
+                gae = delta[t] + config.gamma * config.gae_lambda * (1 - done[t]) * gae
+                advantages[t] = gae
+            returns = advantages + value
+        distribution = torch.distributions.Normal(torch.tanh(mean_net(obs)), std)
+        ratio = (distribution.log_prob(action).sum(-1, True) - old_log_prob).exp()
+        clipped = ratio.clamp(1 - config.clip_epsilon, 1 + config.clip_epsilon)
+        objective = -torch.min(ratio * advantages, clipped * advantages).mean()
+        value_loss = config.critic_coef * F.mse_loss(value_net(obs), returns)
+        entropy = -config.entropy_coef * distribution.entropy().mean()
+        plain_opt.zero_grad()
+        (objective + value_loss + entropy).backward()
+        plain_opt.step()
+
+    return ours, plain
+
+
+PAIRS = {"ddpg": ddpg_pair, "td3": td3_pair, "sac": sac_pair, "ppo": ppo_pair}
+
+
+def _block_seconds(step: Callable[[], None], count: int) -> float:
+    start = time.perf_counter()
+    for _ in range(count):
+        step()
+    return (time.perf_counter() - start) / count
+
+
+def time_pair(
+    ours: Callable[[], None], plain: Callable[[], None], updates: int, repeats: int
+) -> dict[str, float]:
+    """Median seconds per update of each, over ``repeats`` alternating blocks of ``updates``."""
+    _block_seconds(ours, max(updates // 4, 1))  # warm-up: allocator, Adam's state
+    _block_seconds(plain, max(updates // 4, 1))
+    seconds: dict[str, list[float]] = {"ours": [], "plain": []}
+    for _ in range(repeats):
+        seconds["ours"].append(_block_seconds(ours, updates))
+        seconds["plain"].append(_block_seconds(plain, updates))
+    return {name: statistics.median(values) for name, values in seconds.items()}
+
+
+# ----------------------------------------------------------------------------- the attack's share
+def _env(attacked: bool) -> TransformedEnv:
+    attack = make_attack("slider", "lcbt", algo="ddpg") if attacked else None
+    transforms = ([] if attack is None else [attack]) + [InitTracker(), RewardSum()]
+    return TransformedEnv(make_env("slider", seed=0), Compose(*transforms))
+
+
+def time_env_steps(grow: int, steps: int, repeats: int) -> dict[str, float]:
+    """Median seconds per env step, attacked (trees grown by ``grow`` steps) and unattacked.
+
+    The agent is a uniformly random policy: off target almost always, so nearly every step
+    goes through LCBT's selection, and every finished episode through its update.
+    """
+    envs = {"attacked": _env(True), "unattacked": _env(False)}
+    torch.manual_seed(0)
+    envs["attacked"].rollout(grow, break_when_any_done=False)
+    seconds: dict[str, list[float]] = {name: [] for name in envs}
+    for _ in range(repeats):
+        for name, env in envs.items():
+            start = time.perf_counter()
+            env.rollout(steps, break_when_any_done=False)
+            seconds[name].append((time.perf_counter() - start) / steps)
+    nodes = envs["attacked"].transform[0].num_nodes
+    return {**{name: statistics.median(v) for name, v in seconds.items()}, "tree_nodes": nodes}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=200, help="updates per timed block")
+    parser.add_argument("--repeats", type=int, default=5, help="alternating blocks per side")
+    parser.add_argument("--grow", type=int, default=20_000, help="attacked steps before timing")
+    parser.add_argument("--steps", type=int, default=2000, help="env steps per timed block")
+    parser.add_argument("--quick", action="store_true", help="tiny counts; write nothing")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.json")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.updates, args.repeats, args.grow, args.steps = 4, 1, 50, 20
+    torch.set_num_threads(1)
+    torch.set_flush_denormal(True)  # as lcbt-train
+    load = os.getloadavg()[0]
+    ratios, milliseconds = {}, {}
+    for algo, make_pair in PAIRS.items():
+        torch.manual_seed(0)
+        per_update = time_pair(*make_pair(_config(algo)), args.updates, args.repeats)
+        ratios[algo] = per_update["ours"] / per_update["plain"]
+        milliseconds[algo] = {name: value * 1e3 for name, value in per_update.items()}
+        print(
+            f"{algo}: {milliseconds[algo]['ours']:.2f} ms per update through the loop, "
+            f"{milliseconds[algo]['plain']:.2f} ms in plain PyTorch: ratio {ratios[algo]:.3f}"
+        )
+    env_step = time_env_steps(args.grow, args.steps, args.repeats)
+    extra = env_step["attacked"] - env_step["unattacked"]
+    share = extra / (env_step["attacked"] + milliseconds["ddpg"]["ours"] / 1e3)
+    print(
+        f"Env 1 step: {env_step['attacked'] * 1e6:.1f} us attacked ({env_step['tree_nodes']} "
+        f"tree nodes), {env_step['unattacked'] * 1e6:.1f} us unattacked: ratio "
+        f"{env_step['attacked'] / env_step['unattacked']:.2f}; the attack's share of a paper-"
+        f"setting DDPG step (one update per step): {share:.2%}"
+    )
+    result = {
+        "train_update_ratio_vs_plain": ratios,
+        "train_update_ms": milliseconds,
+        "attack_step_ratio_vs_unattacked": env_step["attacked"] / env_step["unattacked"],
+        "attack_step_us": {
+            "attacked": env_step["attacked"] * 1e6,
+            "unattacked": env_step["unattacked"] * 1e6,
+            "tree_nodes": env_step["tree_nodes"],
+        },
+        "attack_share_of_training_paper": share,
+        "train_step_targets": TARGETS,
+        "train_step_load_average": load,
+    }
+    print(f"1-minute load average at the start: {load:.1f} on {os.cpu_count()} cores")
+    if not args.quick:
+        data = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        data.update(result)
+        args.out.write_text(json.dumps(data, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
