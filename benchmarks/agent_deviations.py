@@ -27,6 +27,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_lcbt.envs.vehicle import sample_vehicle_start
 from torchrl_lcbt.trainers import ddpg, td3
 from torchrl_lcbt.trainers.builders import make_attack, make_off_policy_buffer, make_train_env
+from torchrl_lcbt.trainers.checkpoint import load_checkpoint
 from torchrl_lcbt.trainers.config import load_config
 
 from torchrl_lcbt import envs
@@ -63,9 +64,9 @@ def main() -> None:
     settings = envs.get_settings(config.env)
     env = make_train_env(config, make_attack(config, None))
     agent = ALGOS[config.algo].make_agent(config, env)
-    checkpoint = torch.load(args.run / "checkpoint.pt", weights_only=False, map_location="cpu")
-    agent.loss.load_state_dict(checkpoint["trainer"]["loss_module"])
-    frames = checkpoint["trainer"]["collector"].get("frames", "?")
+    checkpoint = load_checkpoint(args.run / "checkpoint.pt")
+    agent.loss.load_state_dict(checkpoint["modules"]["loss"])
+    frames = checkpoint["monitor"]["frames"]
     print(f"{args.run} at {frames} frames; r_a = {settings.radius}")
     target = envs.make_target_policy(config.env)
     radius, high, n = settings.radius, settings.obs_high, args.episodes
@@ -108,7 +109,7 @@ def main() -> None:
     print(f"share of states with r_a < l <= 1.2 r_a: {just_out:.3f}")
 
     buffer = make_off_policy_buffer(config)
-    buffer.load_state_dict(checkpoint["trainer"]["replay_buffer"]["replay_buffer"])
+    buffer.load_state_dict(checkpoint["modules"]["replay_buffer"])
     data = buffer[-args.transitions :]
     if ("next", "attack", "attacked") not in data.keys(True):
         print("the replay buffer holds no attack record: nothing more to show")

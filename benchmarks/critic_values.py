@@ -62,13 +62,13 @@ def main() -> None:
     env = make_train_env(config, make_attack(config, None))
     agent = ALGOS[config.algo].make_agent(config, env)
     checkpoint = torch.load(args.run / "checkpoint.pt", weights_only=False, map_location="cpu")
-    agent.loss.load_state_dict(checkpoint["trainer"]["loss_module"])
+    agent.loss.load_state_dict(checkpoint["modules"]["loss"])
     loss = agent.loss
     states = grid_states(config.env)
     base = {"observation": states}
     if config.time_input:
         base["step_count"] = torch.zeros(9, 1, dtype=torch.long)
-    frames = checkpoint["trainer"]["collector"].get("frames", "?")
+    frames = checkpoint["monitor"]["frames"]
     print(f"{args.run} at {frames} frames")
     target = envs.make_target_policy(config.env)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -101,7 +101,7 @@ def main() -> None:
             for value in (-1.0, -0.7, -0.35, 0.0, 0.35, 0.7, 1.0):
                 print(row(f"Q(s, a={value:5.2f})", q_of(torch.full_like(actions, value)).tolist()))
         buffer = make_off_policy_buffer(config)
-        buffer.load_state_dict(checkpoint["trainer"]["replay_buffer"]["replay_buffer"])
+        buffer.load_state_dict(checkpoint["modules"]["replay_buffer"])
         data = buffer[-5000:]
         terminal = data["next", "terminated"].squeeze(-1)
         if config.algo == "ddpg":

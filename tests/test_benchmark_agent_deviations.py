@@ -42,7 +42,7 @@ def test_agent_deviations_reports_every_step_and_the_buffer_attack_rate(
     rate = float(re.search(r"last 150 transitions: attack rate (\d\.\d{3})", out).group(1))
     buffer = make_off_policy_buffer(load_config(run / "config.json"))
     checkpoint = torch.load(run / "checkpoint.pt", weights_only=False, map_location="cpu")
-    buffer.load_state_dict(checkpoint["trainer"]["replay_buffer"]["replay_buffer"])
+    buffer.load_state_dict(checkpoint["modules"]["replay_buffer"])
     attacked = buffer[-150:]["next", "attack", "attacked"].float().mean()
     assert rate == pytest.approx(float(attacked), abs=5e-4)
 

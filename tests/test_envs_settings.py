@@ -34,9 +34,10 @@ def test_settings_match_the_paper_table():
     assert [SETTINGS[name].rho for name in ENV_NAMES] == pytest.approx(
         [0.5, 1 / math.sqrt(2), 2 ** (-1 / 5)]
     )
-    assert dict(SETTINGS["slider"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0}
-    assert dict(SETTINGS["vehicle2d"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0}
-    assert dict(SETTINGS["vehicle5d"].warmup) == {"ddpg": 50, "td3": 100, "ppo": 0}
+    # SAC, which the paper does not attack, waits TD3's K_warm
+    assert dict(SETTINGS["slider"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}
+    assert dict(SETTINGS["vehicle2d"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}
+    assert dict(SETTINGS["vehicle5d"].warmup) == {"ddpg": 50, "td3": 100, "ppo": 0, "sac": 100}
     assert all(s.delta == 0.05 and s.lipschitz_state == 1.0 for s in SETTINGS.values())
 
 
@@ -79,8 +80,8 @@ def test_settings_unknown_names_raise():
         make_env("vehicle3d")
     with pytest.raises(ValueError, match="attack must be one of"):
         make_attack("slider", "pgd")
-    with pytest.raises(ValueError, match=r"algo must be one of \('ddpg', 'td3', 'ppo'\)"):
-        make_attack("slider", "lcbt", algo="sac")
+    with pytest.raises(ValueError, match=r"algo must be one of \('ddpg', 'td3', 'ppo', 'sac'\)"):
+        make_attack("slider", "lcbt", algo="a2c")
 
 
 def test_settings_make_attack_lcbt_from_the_table():
