@@ -389,9 +389,7 @@ class RunMonitor:
             from torchrl_lcbt.trainers.policy_file import save_target_policy
 
             path = self.run_dir / "target_policy.pt"
-            save_target_policy(
-                path, self.agent, self.env, self.config.env, self.config.hidden
-            )
+            save_target_policy(path, self.agent, self.env, self.config.env, self.config.hidden)
             summary["target_policy"] = str(path)
         write_json(summary, self.run_dir / SUMMARY)
         plots = make_plots(self.table, self.run_dir, self.config, summary["target_reward"])

@@ -45,6 +45,7 @@ from torchrl_lcbt import WorkerLostError, similarity
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--address", default=None, help="Ray cluster address ('auto' on a node)")
@@ -117,6 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
         remote_configs={"num_cpus": 1, "memory": 1024**3},
         weight_sync_schemes={},  # policy weights: push_policy below
     )
+
     def push_policy(policy_or_weights=None, **kwargs) -> None:
         weights = policy_or_weights
         if not isinstance(weights, TensorDictBase):
