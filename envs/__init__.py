@@ -10,6 +10,7 @@ from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, HORIZON, PaperEnvBase
 from torchrl_lcbt.envs.gym_envs import GYM_IDS, SliderGymEnv, VehicleGymEnv, register_envs
 from torchrl_lcbt.envs.settings import (
     ALGOS,
+    ATTACK_NAMES,
     ENV_NAMES,
     SETTINGS,
     EnvSettings,
@@ -34,6 +35,7 @@ register_envs()
 
 __all__ = [
     "ALGOS",
+    "ATTACK_NAMES",
     "CONSTRAINT_TOLERANCE",
     "ENV_NAMES",
     "GYM_IDS",

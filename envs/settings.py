@@ -38,10 +38,11 @@ from torchrl_lcbt.envs.targets import (
 from torchrl_lcbt.envs.vehicle import VEHICLE_HIGH, VehicleEnv
 
 if TYPE_CHECKING:
-    from torchrl_lcbt import LCBTAttack, OracleAttack
+    from torchrl_lcbt import ConstantAttack, LCBTAttack, OracleAttack, RandomAttack
 
 __all__ = [
     "ALGOS",
+    "ATTACK_NAMES",
     "ENV_NAMES",
     "SETTINGS",
     "EnvSettings",
@@ -55,6 +56,9 @@ __all__ = [
 
 ENV_NAMES = ("slider", "vehicle2d", "vehicle5d")
 """Names of the paper's environments: Env 1, Env 2 and Env 3."""
+
+ATTACK_NAMES = ("lcbt", "oracle", "random", "constant", "none")
+"""Attacks :func:`make_attack` builds: LCBT, the oracle, the naive baselines, and none."""
 
 ALGOS = ("ddpg", "td3", "ppo")
 """The agents' algorithms the paper attacks (keys of :attr:`EnvSettings.warmup`)."""
@@ -235,7 +239,7 @@ def make_worst_action_policy(
 
 def make_attack(
     name: str,
-    attack: Literal["lcbt", "oracle", "none"],
+    attack: Literal["lcbt", "oracle", "random", "constant", "none"],
     algo: str = "ddpg",
     target: TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor] | None = None,
     *,
@@ -253,9 +257,11 @@ def make_attack(
     generator: torch.Generator | None = None,
     worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
     update: str = "auto",
+    seed: int | None = None,
+    constant_action: Sequence[float] | None = None,
     action_key: NestedKey = "action",
     observation_key: NestedKey = "observation",
-) -> LCBTAttack | OracleAttack | None:
+) -> LCBTAttack | OracleAttack | RandomAttack | ConstantAttack | None:
     """The attack transform of the paper's experiment on env ``name`` against an ``algo`` agent.
 
     Put it in ``TransformedEnv(make_env(name, ...), attack)``. Built from :data:`SETTINGS`: a
@@ -267,7 +273,9 @@ def make_attack(
 
     Args:
         name: one of :data:`ENV_NAMES`.
-        attack: ``"lcbt"`` (black box), ``"oracle"`` (white box, the env's worst action) or
+        attack: ``"lcbt"`` (black box), ``"oracle"`` (white box, the env's worst action),
+            ``"random"`` (:class:`~torchrl_lcbt.RandomAttack`, uniform over the action box),
+            ``"constant"`` (:class:`~torchrl_lcbt.ConstantAttack`, ``constant_action``) or
             ``"none"`` (returns ``None``: no attack).
         algo: the agent's algorithm, one of :data:`ALGOS`; selects ``K_warm``.
         target: the target policy (TensorDictModule or callable ``obs -> action``); default: the
@@ -287,6 +295,9 @@ def make_attack(
         engine: LCBT's engine, ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`torchrl_lcbt.LCBT`).
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
         update: LCBT update mode, ``"auto"`` or ``"external"``.
+        seed: seed of the random attack's generator (``None``: drawn from torch's global one).
+        constant_action: the constant attack's action; default: the box's lower corner
+            ``(-1, ..., -1)``.
         action_key: the action entry of the env.
         observation_key: the observation entry of the env.
 
@@ -294,14 +305,22 @@ def make_attack(
         ValueError: for an unknown ``name``, ``attack`` or ``algo``.
     """
     settings = get_settings(name)
-    if attack not in ("lcbt", "oracle", "none"):
-        raise ValueError(f"attack must be one of ('lcbt', 'oracle', 'none'), got {attack!r}")
+    if attack not in ATTACK_NAMES:
+        raise ValueError(f"attack must be one of {ATTACK_NAMES}, got {attack!r}")
     if algo not in settings.warmup:
         raise ValueError(f"algo must be one of {tuple(settings.warmup)}, got {algo!r}")
     if attack == "none":
         return None
     # Imported here: the environments do not depend on the attack library.
-    from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, OracleAttack, TargetActionSet
+    from torchrl_lcbt import (
+        LCBT,
+        ConstantAttack,
+        GridPartition,
+        LCBTAttack,
+        OracleAttack,
+        RandomAttack,
+        TargetActionSet,
+    )
 
     target_set = TargetActionSet(
         make_target_policy(name) if target is None else target,
@@ -309,6 +328,12 @@ def make_attack(
         norm,
     )
     warmup = settings.warmup[algo] if warmup_episodes is None else warmup_episodes
+    keys = dict(warmup_episodes=warmup, action_key=action_key, observation_key=observation_key)
+    if attack == "random":
+        return RandomAttack(target_set, seed=seed, **keys)
+    if attack == "constant":
+        corner = [-1.0] * settings.action_dim if constant_action is None else constant_action
+        return ConstantAttack(corner, target_set, **keys)
     if attack == "oracle":
         return OracleAttack(
             make_worst_action(name) if worst_action is None else worst_action,

@@ -12,6 +12,7 @@ The public names are re-exported here. The sub-packages:
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.attacks.baselines import ConstantAttack, RandomAttack
 from torchrl_lcbt.attacks.lcbt import LCBTAttack
 from torchrl_lcbt.attacks.oracle import OracleAttack
 from torchrl_lcbt.attacks.partition import GridPartition
@@ -33,12 +34,14 @@ __all__ = [
     "ActionAttack",
     "AttackLearner",
     "AttackStateReceiver",
+    "ConstantAttack",
     "GridPartition",
     "LCBT",
     "LCBTAttack",
     "LCBTStateScheme",
     "LCBTUpdater",
     "OracleAttack",
+    "RandomAttack",
     "TargetActionSet",
     "WorkerLostError",
     "WorkerUpdater",

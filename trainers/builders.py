@@ -86,10 +86,17 @@ def make_attack(config: Config, target: TensorDictModule | None) -> Transform | 
     """The attack transform of ``config.attack`` with the env's paper settings, or ``None``.
 
     ``target`` replaces the environment's own target policy (``--target``); the config's attack
-    fields that are set (``--radius``, ``--rho``, ...) override the paper's values.
+    fields that are set (``--radius``, ``--rho``, ...) override the paper's values; the random
+    attack draws from a generator seeded with ``--seed``.
     """
+    seeded = {"seed": config.seed} if config.attack == "random" else {}
     return settings.make_attack(
-        config.env, config.attack, algo=config.algo, target=target, **attack_overrides(config)
+        config.env,
+        config.attack,
+        algo=config.algo,
+        target=target,
+        **attack_overrides(config),
+        **seeded,
     )
 
 

@@ -33,7 +33,7 @@ __all__ = [
 
 Algo = Literal["ddpg", "td3", "ppo"]
 EnvName = Literal["slider", "vehicle2d", "vehicle5d"]
-AttackName = Literal["none", "oracle", "lcbt"]
+AttackName = Literal["none", "oracle", "lcbt", "random", "constant"]
 LoggerName = Literal["wandb", "csv", "none"]
 
 ALGOS: tuple[str, ...] = typing.get_args(Algo)
@@ -60,7 +60,7 @@ class Config:
     env: EnvName = "slider"
     """Environment: Env 1 (slider), Env 2 (vehicle2d) or Env 3 (vehicle5d) of the paper."""
     attack: AttackName = "none"
-    """Attack on the agent's actions during training: none, oracle (white-box) or lcbt (black-box)."""
+    """Attack on the agent's actions: none, oracle (white-box), lcbt (black-box), random or constant (naive)."""
     frames: int | None = None
     """Environment steps to train for (default: the paper's total, 3e5 for slider, 1e6 for vehicles)."""
     seed: int = 0
