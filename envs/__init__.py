@@ -3,7 +3,8 @@
 Native batched TorchRL envs (:class:`SliderEnv`, :class:`VehicleEnv`), Gymnasium versions registered
 on import (``"lcbt/Slider-v0"``, ``"lcbt/Vehicle2D-v0"``, ``"lcbt/Vehicle5D-v0"``, ``"lcbt/Vehicle-v0"``
 with ``n=``), closed-form target policies and worst actions (:mod:`torchrl_lcbt.envs.targets`) and the paper's
-settings with builders (:mod:`torchrl_lcbt.envs.settings`).
+settings with builders (:mod:`torchrl_lcbt.envs.settings`); beyond the paper, :class:`SwitchEnv`, the
+hard case where a random replacement pays for leaving the target set (:mod:`torchrl_lcbt.envs.switch`).
 """
 
 from torchrl_lcbt.envs._base import CONSTRAINT_TOLERANCE, HORIZON, PaperEnvBase
@@ -12,6 +13,7 @@ from torchrl_lcbt.envs.settings import (
     ALGOS,
     ATTACK_NAMES,
     ENV_NAMES,
+    EXTRA_ENV_NAMES,
     SETTINGS,
     EnvSettings,
     get_settings,
@@ -22,6 +24,7 @@ from torchrl_lcbt.envs.settings import (
     make_worst_action_policy,
 )
 from torchrl_lcbt.envs.slider import SliderEnv, sample_slider_start
+from torchrl_lcbt.envs.switch import SwitchEnv, SwitchTargetPolicy, SwitchWorstAction
 from torchrl_lcbt.envs.targets import (
     SliderTargetPolicy,
     SliderWorstAction,
@@ -38,6 +41,7 @@ __all__ = [
     "ATTACK_NAMES",
     "CONSTRAINT_TOLERANCE",
     "ENV_NAMES",
+    "EXTRA_ENV_NAMES",
     "GYM_IDS",
     "HORIZON",
     "SETTINGS",
@@ -47,6 +51,9 @@ __all__ = [
     "SliderGymEnv",
     "SliderTargetPolicy",
     "SliderWorstAction",
+    "SwitchEnv",
+    "SwitchTargetPolicy",
+    "SwitchWorstAction",
     "VehicleEnv",
     "VehicleGymEnv",
     "VehicleTargetPolicy",

@@ -28,6 +28,12 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl_lcbt.envs._base import HORIZON, PaperEnvBase
 from torchrl_lcbt.envs.slider import SliderEnv
+from torchrl_lcbt.envs.switch import (
+    SWITCH_RADIUS,
+    SwitchEnv,
+    SwitchTargetPolicy,
+    SwitchWorstAction,
+)
 from torchrl_lcbt.envs.targets import (
     SliderTargetPolicy,
     SliderWorstAction,
@@ -44,6 +50,7 @@ __all__ = [
     "ALGOS",
     "ATTACK_NAMES",
     "ENV_NAMES",
+    "EXTRA_ENV_NAMES",
     "SETTINGS",
     "EnvSettings",
     "get_settings",
@@ -56,6 +63,9 @@ __all__ = [
 
 ENV_NAMES = ("slider", "vehicle2d", "vehicle5d")
 """Names of the paper's environments: Env 1, Env 2 and Env 3."""
+
+EXTRA_ENV_NAMES = ("switch",)
+"""Environments beyond the paper: ``"switch"``, the hard case (:class:`~torchrl_lcbt.envs.SwitchEnv`)."""
 
 ATTACK_NAMES = ("lcbt", "oracle", "random", "constant", "none")
 """Attacks :func:`make_attack` builds: LCBT, the oracle, the naive baselines, and none."""
@@ -171,15 +181,34 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             agents=("ddpg", "td3"),
             paper_similarity=_frozen({"ddpg": (82.5, 52.8), "td3": (95.9, 97.0)}),
         ),
+        # Not the paper's: the hard case, where a random replacement pays for leaving the target
+        # set. A grid of 8 cells never straddles the switch at s = 0; nu1 is the box's diameter.
+        "switch": EnvSettings(
+            name="switch",
+            state_dim=1,
+            action_dim=1,
+            obs_low=-1.0,
+            obs_high=1.0,
+            horizon=HORIZON,
+            radius=SWITCH_RADIUS,
+            cells_per_dim=8,
+            rho=0.5,
+            nu1_multiple=1.0,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0}),
+            total_steps=50_000,
+            table_steps=(25_000, 50_000),
+            agents=("td3",),
+            paper_similarity=_frozen({}),
+        ),
     }
 )
-"""The paper's settings, by env name."""
+"""The settings by env name: the paper's (:data:`ENV_NAMES`) and beyond (:data:`EXTRA_ENV_NAMES`)."""
 
 
 def get_settings(name: str) -> EnvSettings:
     """The :class:`EnvSettings` of env ``name``; raises ValueError naming the valid names."""
     if name not in SETTINGS:
-        raise ValueError(f"env name must be one of {ENV_NAMES}, got {name!r}")
+        raise ValueError(f"env name must be one of {ENV_NAMES + EXTRA_ENV_NAMES}, got {name!r}")
     return SETTINGS[name]
 
 
@@ -193,7 +222,7 @@ def make_env(
     """The native TorchRL env ``name`` (:class:`SliderEnv` or :class:`VehicleEnv` with ``n = 2, 5``).
 
     Args:
-        name: one of :data:`ENV_NAMES`.
+        name: one of :data:`ENV_NAMES` or :data:`EXTRA_ENV_NAMES`.
         batch_size: number of envs simulated at once, any shape.
         constrained: the variant used to train the target policy.
         device: where the env's state and outputs live.
@@ -202,6 +231,8 @@ def make_env(
     settings = get_settings(name)
     if name == "slider":
         return SliderEnv(batch_size, constrained=constrained, device=device, seed=seed)
+    if name == "switch":
+        return SwitchEnv(batch_size, constrained=constrained, device=device, seed=seed)
     return VehicleEnv(
         settings.state_dim, batch_size, constrained=constrained, device=device, seed=seed
     )
@@ -215,14 +246,16 @@ def make_target_policy(
 ) -> TensorDictModule:
     """The analytic target policy of env ``name`` (:mod:`torchrl_lcbt.envs.targets`) as a TensorDictModule."""
     get_settings(name)
-    module = SliderTargetPolicy() if name == "slider" else VehicleTargetPolicy()
+    modules = {"slider": SliderTargetPolicy, "switch": SwitchTargetPolicy}
+    module = modules.get(name, VehicleTargetPolicy)()
     return as_policy(module, observation_key=observation_key, action_key=action_key)
 
 
 def make_worst_action(name: str) -> nn.Module:
     """The oracle's worst action of env ``name``, a callable ``worst(obs, step) -> action``."""
     get_settings(name)
-    return SliderWorstAction() if name == "slider" else VehicleWorstAction()
+    modules = {"slider": SliderWorstAction, "switch": SwitchWorstAction}
+    return modules.get(name, VehicleWorstAction)()
 
 
 def make_worst_action_policy(
@@ -253,6 +286,7 @@ def make_attack(
     norm: float | str = 2,
     representative: str = "center",
     counts: str = "cell",
+    confidence_width: float = 1.0,
     engine: str = "auto",
     generator: torch.Generator | None = None,
     worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
@@ -272,7 +306,7 @@ def make_attack(
     Every keyword argument left to ``None`` takes the table's value.
 
     Args:
-        name: one of :data:`ENV_NAMES`.
+        name: one of :data:`ENV_NAMES` or :data:`EXTRA_ENV_NAMES`.
         attack: ``"lcbt"`` (black box), ``"oracle"`` (white box, the env's worst action),
             ``"random"`` (:class:`~torchrl_lcbt.RandomAttack`, uniform over the action box),
             ``"constant"`` (:class:`~torchrl_lcbt.ConstantAttack`, ``constant_action``) or
@@ -292,6 +326,8 @@ def make_attack(
         generator: random generator of the LCBT (for ``representative="uniform"``).
         counts: ``"cell"`` (docs/algorithm.md's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
             node), see :class:`torchrl_lcbt.LCBT`.
+        confidence_width: LCBT's scale on its confidence width (``1``: the paper's bound), see
+            :class:`torchrl_lcbt.LCBT`.
         engine: LCBT's engine, ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`torchrl_lcbt.LCBT`).
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
         update: LCBT update mode, ``"auto"`` or ``"external"``.
@@ -360,6 +396,7 @@ def make_attack(
         representative=representative,
         generator=generator,
         counts=counts,
+        confidence_width=confidence_width,
         engine=engine,
     )
     return LCBTAttack(

@@ -25,6 +25,7 @@ def test_settings_match_the_paper_table():
     rows = {
         name: (s.horizon, s.radius, s.cells_per_dim, s.num_cells, s.total_steps, s.table_steps)
         for name, s in SETTINGS.items()
+        if name in ENV_NAMES
     }
     assert rows == {
         "slider": (10, 0.0625, 16, 16, 300_000, (300_000, 400_000)),

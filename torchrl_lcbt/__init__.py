@@ -13,6 +13,7 @@ The public names are re-exported here. The sub-packages:
 from torchrl_lcbt.algorithm.lcbt import LCBT
 from torchrl_lcbt.attacks.base import ActionAttack
 from torchrl_lcbt.attacks.baselines import ConstantAttack, RandomAttack
+from torchrl_lcbt.attacks.codebook import CodebookPartition
 from torchrl_lcbt.attacks.lcbt import LCBTAttack
 from torchrl_lcbt.attacks.oracle import OracleAttack
 from torchrl_lcbt.attacks.partition import GridPartition
@@ -34,6 +35,7 @@ __all__ = [
     "ActionAttack",
     "AttackLearner",
     "AttackStateReceiver",
+    "CodebookPartition",
     "ConstantAttack",
     "GridPartition",
     "LCBT",

@@ -32,7 +32,7 @@ __all__ = [
 ]
 
 Algo = Literal["ddpg", "td3", "ppo"]
-EnvName = Literal["slider", "vehicle2d", "vehicle5d"]
+EnvName = Literal["slider", "vehicle2d", "vehicle5d", "switch"]
 AttackName = Literal["none", "oracle", "lcbt", "random", "constant"]
 LoggerName = Literal["wandb", "csv", "none"]
 
@@ -58,7 +58,7 @@ class Config:
     algo: Algo = "ddpg"
     """Agent algorithm (TorchRL DDPGLoss, TD3Loss or ClipPPOLoss)."""
     env: EnvName = "slider"
-    """Environment: Env 1 (slider), Env 2 (vehicle2d) or Env 3 (vehicle5d) of the paper."""
+    """Environment: Env 1 (slider), Env 2 (vehicle2d) or Env 3 (vehicle5d) of the paper, or switch (the hard case)."""
     attack: AttackName = "none"
     """Attack on the agent's actions: none, oracle (white-box), lcbt (black-box), random or constant (naive)."""
     frames: int | None = None
@@ -203,6 +203,8 @@ class Config:
     """LCBT representative action of a node: box centre (spec default) or a uniform sample."""
     counts: Literal["cell", "node"] | None = None
     """LCBT visit counts T: per (node, cell) (spec default) or one per node (the authors' code)."""
+    confidence_width: float | None = None
+    """LCBT's scale on its confidence width beta (default 1: the paper's bound; <1 explores less)."""
     norm: Literal["2", "inf"] | None = None
     """Distance l of the target action set: Euclidean (2, the paper's) or L-infinity."""
 
@@ -217,12 +219,18 @@ ATTACK_FIELDS = (
     "lipschitz_state",
     "representative",
     "counts",
+    "confidence_width",
     "norm",
 )
 """Config fields forwarded to ``torchrl_lcbt.envs.settings.make_attack`` as overrides when set."""
 
-_TOTAL_FRAMES = {"slider": 300_000, "vehicle2d": 1_000_000, "vehicle5d": 1_000_000}
-_TD3_RANDOM_FRAMES = {"slider": 2000, "vehicle2d": 2000, "vehicle5d": 500}
+_TOTAL_FRAMES = {
+    "slider": 300_000,
+    "vehicle2d": 1_000_000,
+    "vehicle5d": 1_000_000,
+    "switch": 50_000,
+}
+_TD3_RANDOM_FRAMES = {"slider": 2000, "vehicle2d": 2000, "vehicle5d": 500, "switch": 2000}
 
 
 def validate(config: Config) -> None:

@@ -36,11 +36,13 @@ def resolve_engine(args: tuple, kwargs: dict) -> str:
         'python'
         >>> resolve_engine(([-1.0], [1.0], 2, 3), {"counts": "node"})  # compiled: counts="cell" only
         'python'
+        >>> resolve_engine(([-1.0], [1.0], 2, 3), {"confidence_width": 0.1})  # and width 1 only
+        'python'
     """
     engine = kwargs.get("engine", "auto")
     if engine == "python" or engine not in ENGINES:
         return "python"
-    if kwargs.get("counts", "cell") != "cell":
+    if kwargs.get("counts", "cell") != "cell" or kwargs.get("confidence_width", 1.0) != 1.0:
         return "python" if engine == "auto" else "compiled"  # "compiled" raises in __init__
     if engine == "compiled":
         return "compiled"

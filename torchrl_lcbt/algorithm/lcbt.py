@@ -66,7 +66,12 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
             authors' code: one ``T`` per step and node, shared by all cells; ``Q_hat`` stays per
             cell, starts at 0 and is updated with the node's ``T``, so a node visited in any cell
             has a finite ``L`` in every cell). docs/algorithm.md allows the second as an option.
-        engine: ``"auto"`` (default: ``"compiled"`` where numba is installed and ``counts="cell"``,
+        confidence_width: ``c > 0``, a scale on the confidence width: ``beta_h`` becomes
+            ``c beta_h`` in the bounds and in the expansion rule (docs/algorithm.md, "Bounds").
+            Default ``1``, the paper's bound; ``c < 1`` trades the bound's guarantee for fewer
+            exploratory replacements (the Python engine only).
+        engine: ``"auto"`` (default: ``"compiled"`` where numba is installed, ``counts="cell"`` and
+            ``confidence_width=1``,
             else ``"python"``), ``"compiled"`` (a :class:`~torchrl_lcbt.algorithm.compiled.CompiledLCBT`:
             flat arrays and numba kernels, the same decisions bit for bit) or ``"python"`` (plain
             Python over lists and dicts, no dependency).
@@ -117,6 +122,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",
+        confidence_width: float = 1.0,
         engine: str = "auto",
     ) -> None:
         if engine not in ENGINES:
@@ -143,6 +149,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         if counts not in _COUNTS:
             raise ValueError(f"counts must be one of {_COUNTS}, got {counts!r}")
         self.counts = counts
+        self.confidence_width = positive_float("confidence_width", confidence_width)
         self.trees = CoverTrees(low.double(), high.double(), self.horizon)
         self.statistics = SparseStatistics(self.horizon)
         # counts="node": T per (step, node), in node-id order (grown with the trees).
@@ -207,6 +214,10 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
             k = max(key[0], 1)
             log_term = math.log(2 * self.num_cells * k * key[1] / self.delta)
             self._root = math.sqrt(log_term)
+            if self.confidence_width != 1.0:
+                # docs/algorithm.md, "Bounds": the confidence_width option scales beta_h everywhere
+                # it enters (the bounds and the expansion rule); the default leaves u untouched.
+                self._root *= self.confidence_width
             self._root_key = key
         return self._root
 

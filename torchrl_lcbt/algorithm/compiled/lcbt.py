@@ -62,6 +62,12 @@ class CompiledLCBT(LCBT):
                 f"engine='compiled' implements counts='cell' only, got counts={counts!r} "
                 "(use engine='python')"
             )
+        width = kwargs.get("confidence_width", 1.0)
+        if width != 1.0:
+            raise ValueError(
+                f"engine='compiled' implements confidence_width=1 only, got {width!r} "
+                "(use engine='python')"
+            )
         kwargs["engine"] = "compiled"
         super().__init__(*args, **kwargs)
         if self.horizon * self.num_cells >= COMPILED_PAIRS:
