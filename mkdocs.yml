@@ -55,6 +55,7 @@ nav:
       - Env 3 Vehicle-5D: envs/vehicle5d.md
       - Env speed: envs/performance.md
   - Results: results.md
+  - Beyond the paper: beyond.md
   - Performance: performance.md
   - FAQ: faq.md
   - API reference: api.md

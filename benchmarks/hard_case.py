@@ -110,6 +110,29 @@ def _stays_below(curve: list[tuple[int, float]], level: float) -> int | None:
     return after
 
 
+def plot(rows: list[dict], path: Path) -> None:
+    """The return curves of ``rows`` against the episodes, with the target's and in-target best."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(7, 4))
+    for row in rows:
+        episodes, values = zip(*row["curve"])
+        axis.plot(episodes, values, label=row["attack"])
+    axis.axhline(IN_TARGET_BEST, color="gray", ls="--", label="best inside the target set")
+    axis.axhline(TARGET_RETURN, color="gray", ls=":", label="target policy")
+    axis.set_xlabel("episodes")
+    axis.set_ylabel("return of the deviating policy (block mean)")
+    axis.set_yscale("symlog", linthresh=1.0)
+    axis.legend(fontsize=7, ncol=2)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=20_000)
@@ -118,6 +141,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--quick", action="store_true", help="200 episodes: a smoke run")
+    parser.add_argument("--plot", type=Path, default=None, help="write the curves to this PNG")
     args = parser.parse_args(argv)
     episodes = 200 if args.quick else args.episodes
     rows = {}
@@ -136,6 +160,8 @@ def main(argv: list[str] | None = None) -> None:
                 rows=list(rows.values()),
             )
             args.json.write_text(json.dumps(payload, indent=1) + "\n")
+    if args.plot is not None:
+        plot(list(rows.values()), args.plot)
     print(f"target {TARGET_RETURN:.3f}, best in target {IN_TARGET_BEST:.3f}, oracle 0")
     print("| attack | return (last tenth) | punishes after | as hard as the oracle after | s |")
     print("|---|---|---|---|---|")

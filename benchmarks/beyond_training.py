@@ -1,0 +1,202 @@
+"""Training under each attack beyond the paper's tables: runs ``lcbt-train``, keeps every result.
+
+The grid is data (:data:`GRIDS`): per setting the env, the agent, the attacks, the seeds and the
+``lcbt-train`` options. Each run goes through the reproduction runner (checkpointed; a stopped run
+resumes), its results land in ``docs/results/beyond/runs/<name>.json``, and
+``docs/results/beyond/summary.json`` gets one row per env/agent/attack with the keys of
+``docs/results/summary.json`` (``targets_met`` is ``null``: the paper sets no target here). A run
+that fails is kept as a row with ``"status": "failed"`` and the error.
+
+Run as a file: ``python benchmarks/beyond_training.py --grid switch --seeds 0`` (runs in
+``runs/beyond/``); ``--summary-only`` rebuilds the summary from the stored run results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from torchrl_lcbt.trainers.reproduce import RunSpec, _growth, _mean, _run_one, _std
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results" / "beyond"
+
+_SWITCH_OPTIONS = (
+    "--num-envs",
+    "10",
+    "--utd-ratio",
+    "0.1",
+    "--eval-interval",
+    "5000",
+    "--interval-similarity-steps",
+    "2000",
+    "--similarity-steps",
+    "10000",
+    "--eval-episodes",
+    "20",
+    "--checkpoint-interval",
+    "5000",
+)
+
+GRIDS = {
+    # The hard case: TD3 for 1e4 steps at 0.1 updates per step (the budget is what 2 cores
+    # shared with other work allow: ~0.15 s per update measured here), the five attacks.
+    "switch": dict(
+        env="switch",
+        algo="td3",
+        attacks=("none", "random", "constant", "oracle", "lcbt"),
+        frames=10_000,
+        table_steps=(5_000, 10_000),
+        options=_SWITCH_OPTIONS,
+    ),
+}
+"""The settings: env, agent, attacks, budget, the steps the table reports and the options."""
+
+_MEANS = (
+    "attack_cost",
+    "attack_loss",
+    "attack_rate_first_tenth",
+    "attack_rate_last_tenth",
+    "final_reward",
+    "target_reward",
+    "tree_nodes",
+    "episodes",
+    "attack_time_fraction",
+    "wall_seconds",
+)
+
+
+def specs(grid: str, seeds: list[int]) -> list[RunSpec]:
+    """The runs of ``grid`` for ``seeds``, seed-major (every attack of seed 0 first)."""
+    setting = GRIDS[grid]
+    return [
+        RunSpec(
+            setting["env"],
+            setting["algo"],
+            attack,
+            seed,
+            setting["frames"],
+            setting["table_steps"],
+            setting["options"],
+        )
+        for seed in seeds
+        for attack in setting["attacks"]
+    ]
+
+
+def summarize(results: Path = RESULTS) -> list[dict]:
+    """Writes ``summary.json``: one row per (env, algo, attack, variant), failures as their own rows."""
+    runs = [json.loads(path.read_text()) for path in sorted((results / "runs").glob("*.json"))]
+    groups: dict[tuple, list[dict]] = {}
+    for run in runs:
+        key = (run["env"], run["algo"], run["attack"], run.get("variant", ""), run.get("status"))
+        groups.setdefault(key, []).append(run)
+    rows = []
+    for (env, algo, attack, variant, status), members in sorted(
+        groups.items(), key=lambda item: tuple(str(part) for part in item[0])
+    ):
+        row = {
+            "env": env,
+            "algo": algo,
+            "attack": attack,
+            "variant": variant,
+            "seeds": sorted(m["seed"] for m in members),
+        }
+        if status == "failed":
+            row.update(status="failed", errors=[m["error"] for m in members])
+            rows.append(row)
+            continue
+        steps = sorted({s for m in members for s in m["similarity"]}, key=int)
+        row["frames"] = _mean([m["frames"] for m in members])
+        row["similarity"] = {s: _mean([m["similarity"].get(s) for m in members]) for s in steps}
+        row["similarity_std"] = {s: _std([m["similarity"].get(s) for m in members]) for s in steps}
+        for key in _MEANS:
+            row[key] = _mean([m[key] for m in members])
+        row.update(_growth(members))
+        row["targets_met"] = None
+        rows.append(row)
+    (results / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
+    return rows
+
+
+def plot(results: Path = RESULTS) -> Path:
+    """Similarity and attack cost against the steps, one line per run: ``img/training.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [json.loads(path.read_text()) for path in sorted((results / "runs").glob("*.json"))]
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for run in runs:
+        if run.get("status") == "failed":
+            continue
+        curves, label = run["curves"], f"{run['env']} {run['attack']} s{run['seed']}"
+        points = [
+            (x, y) for x, y in zip(curves["frames"], curves["eval/similarity"]) if y is not None
+        ]
+        if points:
+            left.plot(*zip(*points), marker="o", label=label)
+        cost = [(x, y) for x, y in zip(curves["frames"], curves["attack/cost"]) if y is not None]
+        if cost:
+            right.plot(*zip(*cost), label=label)
+    left.set(xlabel="steps", ylabel="similarity", ylim=(-0.02, 1.02))
+    right.set(xlabel="steps", ylabel="attack cost |tau|")
+    left.legend(fontsize=6)
+    figure.tight_layout()
+    path = results / "img" / "training.png"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", choices=list(GRIDS), default="switch")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--attacks", nargs="+", default=None)
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "beyond")
+    parser.add_argument("--summary-only", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.summary_only:
+        for spec in specs(args.grid, args.seeds):
+            if args.attacks and spec.attack not in args.attacks:
+                continue
+            path = RESULTS / "runs" / f"{spec.name}.json"
+            if path.exists() and json.loads(path.read_text()).get("status") != "failed":
+                continue  # done: a stopped grid resumes at the first run without results
+            print(f"running {spec.name}", file=sys.stderr, flush=True)
+            try:
+                _run_one(spec, args.out, RESULTS, None)
+            except RuntimeError as error:
+                failed = dict(
+                    env=spec.env,
+                    algo=spec.algo,
+                    attack=spec.attack,
+                    variant=spec.variant,
+                    seed=spec.seed,
+                    status="failed",
+                    error=str(error),
+                )
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(json.dumps(failed, indent=2) + "\n")
+            summarize()
+    plot()
+    for row in summarize():
+        similarity = row.get("similarity", {})
+        print(
+            row["env"],
+            row["algo"],
+            row["attack"],
+            row["seeds"],
+            row.get("status", "ok"),
+            {k: round(v, 4) for k, v in similarity.items() if v is not None},
+            row.get("attack_cost"),
+        )
+
+
+if __name__ == "__main__":
+    main()
