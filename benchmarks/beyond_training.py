@@ -54,6 +54,17 @@ GRIDS = {
 }
 """The settings: env, agent, attacks, budget, the steps the table reports and the options."""
 
+NOT_RUN = tuple(
+    dict(env=env, algo="td3", attack=attack, status="not_run", reason=reason)
+    for env in ("Pendulum-v1", "InvertedPendulum-v5", "HalfCheetah-v5")
+    for attack in ("none", "random", "lcbt")
+    for reason in (
+        "not run: no target policy trained for these envs yet and no compute left in this round "
+        "(2 CPU cores shared with other work; a TD3 update took ~0.15 s)",
+    )
+)
+"""Rows the summary keeps for settings the round did not run, so that the gap shows in the data."""
+
 _MEANS = (
     "attack_cost",
     "attack_loss",
@@ -117,6 +128,7 @@ def summarize(results: Path = RESULTS) -> list[dict]:
         row.update(_growth(members))
         row["targets_met"] = None
         rows.append(row)
+    rows += [dict(row, seeds=[]) for row in NOT_RUN]
     (results / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows
 
