@@ -11,7 +11,16 @@ from torchrl.collectors import Collector
 from torchrl.data import Composite
 from torchrl.envs import Compose, ConditionalSkip, SerialEnv, TransformedEnv
 
-from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, LCBTUpdater, OracleAttack, TargetActionSet
+from torchrl_lcbt import (
+    LCBT,
+    ConstantAttack,
+    GridPartition,
+    LCBTAttack,
+    LCBTUpdater,
+    OracleAttack,
+    RandomAttack,
+    TargetActionSet,
+)
 
 HORIZON = 5
 
@@ -28,6 +37,21 @@ def lcbt_attack(update: str = "auto") -> LCBTAttack:
 
 def oracle_attack() -> OracleAttack:
     return OracleAttack(lambda obs, step: torch.full((*obs.shape[:-1], 1), 1.0), target_set())
+
+
+def random_attack() -> RandomAttack:
+    return RandomAttack(target_set(), seed=0)
+
+
+def constant_attack() -> ConstantAttack:
+    return ConstantAttack([1.0], target_set())
+
+
+ATTACKS = pytest.mark.parametrize(
+    "make_attack",
+    [lcbt_attack, oracle_attack, random_attack, constant_attack],
+    ids=["lcbt", "oracle", "random", "constant"],
+)
 
 
 def skip_env1_on_odd_calls() -> ConditionalSkip:
@@ -52,7 +76,7 @@ def push_away(td):
     return td.set("action", torch.full((*td.batch_size, 1), -1.0))
 
 
-@pytest.mark.parametrize("make_attack", [lcbt_attack, oracle_attack], ids=["lcbt", "oracle"])
+@ATTACKS
 def test_attack_partial_step_rows_that_skip_keep_record_and_step(make_attack):
     """A row that does not step keeps its record and step index; only executed steps are counted."""
     attack = make_attack()
@@ -91,7 +115,7 @@ def test_attack_partial_step_updater_and_auto_agree():
     assert all(torch.equal(state[key], other[key]) for key in state)
 
 
-@pytest.mark.parametrize("make_attack", [lcbt_attack, oracle_attack], ids=["lcbt", "oracle"])
+@ATTACKS
 def test_attack_inverse_outside_a_step_changes_no_counter(make_attack):
     """env.transform.inv(td) outside a step rewrites the action but counts nothing."""
     attack = make_attack()
