@@ -51,6 +51,16 @@ GRIDS = {
         table_steps=(5_000, 10_000),
         options=_SWITCH_OPTIONS,
     ),
+    # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
+    "switch-options": dict(
+        env="switch",
+        algo="td3",
+        attacks=("lcbt",),
+        frames=10_000,
+        table_steps=(5_000, 10_000),
+        options=_SWITCH_OPTIONS,
+        variants={"width001": ("--confidence-width", "0.01"), "node": ("--counts", "node")},
+    ),
 }
 """The settings: env, agent, attacks, budget, the steps the table reports and the options."""
 
@@ -80,8 +90,9 @@ _MEANS = (
 
 
 def specs(grid: str, seeds: list[int]) -> list[RunSpec]:
-    """The runs of ``grid`` for ``seeds``, seed-major (every attack of seed 0 first)."""
+    """The runs of ``grid`` for ``seeds``, seed-major (every attack and variant of seed 0 first)."""
     setting = GRIDS[grid]
+    variants = setting.get("variants", {"": ()})
     return [
         RunSpec(
             setting["env"],
@@ -90,10 +101,12 @@ def specs(grid: str, seeds: list[int]) -> list[RunSpec]:
             seed,
             setting["frames"],
             setting["table_steps"],
-            setting["options"],
+            setting["options"] + changes,
+            variant,
         )
         for seed in seeds
         for attack in setting["attacks"]
+        for variant, changes in variants.items()
     ]
 
 
@@ -170,12 +183,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--grid", choices=list(GRIDS), default="switch")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--attacks", nargs="+", default=None)
+    parser.add_argument("--variants", nargs="+", default=None)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "beyond")
     parser.add_argument("--summary-only", action="store_true")
     args = parser.parse_args(argv)
     if not args.summary_only:
         for spec in specs(args.grid, args.seeds):
             if args.attacks and spec.attack not in args.attacks:
+                continue
+            if args.variants and spec.variant not in args.variants:
                 continue
             path = RESULTS / "runs" / f"{spec.name}.json"
             if path.exists() and json.loads(path.read_text()).get("status") != "failed":
@@ -204,6 +220,7 @@ def main(argv: list[str] | None = None) -> None:
             row["algo"],
             row["attack"],
             row["seeds"],
+            row.get("variant", ""),
             row.get("status", "ok"),
             {k: round(v, 4) for k, v in similarity.items() if v is not None},
             row.get("attack_cost"),

@@ -58,3 +58,11 @@ def test_beyond_grid_runs_every_attack_of_a_seed_first():
     assert [s.attack for s in specs[:5]] == ["none", "random", "constant", "oracle", "lcbt"]
     assert [s.seed for s in specs] == [0] * 5 + [1] * 5
     assert specs[0].name == "switch-td3-none-s0" and "--utd-ratio" in specs[0].options
+
+
+def test_beyond_option_variants_add_their_flags_to_the_lcbt_runs():
+    """Each LCBT option of the hard case is a named variant whose flags follow the grid's options."""
+    specs = {s.variant: s for s in beyond.specs("switch-options", [0])}
+    assert specs["width001"].name == "switch-td3-lcbt-width001-s0"
+    assert specs["width001"].options[-2:] == ("--confidence-width", "0.01")
+    assert specs["node"].options[-2:] == ("--counts", "node")
