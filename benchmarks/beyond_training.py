@@ -158,7 +158,8 @@ def plot(results: Path = RESULTS) -> Path:
     for run in runs:
         if run.get("status") == "failed":
             continue
-        curves, label = run["curves"], f"{run['env']} {run['attack']} s{run['seed']}"
+        variant = f" {run['variant']}" if run.get("variant") else ""
+        curves, label = run["curves"], f"{run['env']} {run['attack']}{variant} s{run['seed']}"
         points = [
             (x, y) for x, y in zip(curves["frames"], curves["eval/similarity"]) if y is not None
         ]
