@@ -59,8 +59,11 @@ def test_trainers_cli_tiny_run_prints_summary(tmp_path, capsys):
     ("argv", "message"),
     [
         (["--algo", "sac"], "--algo must be one of ddpg, td3, ppo, got 'sac'"),
-        (["--env=mars"], "--env must be one of slider, vehicle2d, vehicle5d, got 'mars'"),
-        (["--attack", "pgd"], "--attack must be one of none, oracle, lcbt, got 'pgd'"),
+        (["--env=mars"], "--env must be one of slider, vehicle2d, vehicle5d, switch, got 'mars'"),
+        (
+            ["--attack", "pgd"],
+            "--attack must be one of none, oracle, lcbt, random, constant, got 'pgd'",
+        ),
         (
             ["--logger", "tensorboard"],
             "--logger must be one of wandb, csv, none, got 'tensorboard'",
