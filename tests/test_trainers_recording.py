@@ -123,8 +123,11 @@ def test_trainers_config_diff_ignores_runtime_fields():
     ("kwargs", "message"),
     [
         ({"algo": "sac"}, "--algo must be one of ddpg, td3, ppo, got 'sac'"),
-        ({"env": "mars"}, "--env must be one of slider, vehicle2d, vehicle5d, got 'mars'"),
-        ({"attack": "pgd"}, "--attack must be one of none, oracle, lcbt, got 'pgd'"),
+        ({"env": "mars"}, "--env must be one of slider, vehicle2d, vehicle5d, switch, got 'mars'"),
+        (
+            {"attack": "pgd"},
+            "--attack must be one of none, oracle, lcbt, random, constant, got 'pgd'",
+        ),
         ({"frames": 0}, "--frames must be > 0, got 0"),
         ({"train_target": True, "attack": "lcbt"}, "--train-target trains on the constrained env"),
         ({"ou_scale_decay": -0.1}, "--ou-scale-decay must be >= 0, got -0.1"),
