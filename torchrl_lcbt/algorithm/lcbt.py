@@ -24,6 +24,7 @@ from torchrl_lcbt._checks import (
 from torchrl_lcbt.algorithm.cover_tree import CoverTrees
 from torchrl_lcbt.algorithm.engine import ENGINES, engine_class, resolve_engine
 from torchrl_lcbt.algorithm.selection import WorstNodeSelection
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.algorithm.statistics import SparseStatistics
 from torchrl_lcbt.algorithm.updates import EpisodeUpdates
 
@@ -53,12 +54,14 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         high: upper corner of the action box, shape ``[d]``.
         horizon: episode length ``H`` (number of trees).
         num_cells: number of state cells ``M``.
+        cell_diameter: :math:`d_s`, the diameter of one state cell (required: the bound's state
+            term is :math:`L_s d_s`; pass the partition's ``diameter``, or build the attack with
+            :meth:`LCBTAttack.from_env <torchrl_lcbt.LCBTAttack.from_env>`, which does).
         nu1: :math:`\nu_1`, with ``diam(P_(D,I)) <= nu1 * rho**D``. Default: the Euclidean diameter of
             the action box.
         rho: :math:`\rho \in (0, 1)`. Default: ``2 ** (-1 / d)``.
         delta: :math:`\delta_1 \in (0, 1)`, the confidence level. Default: 0.05.
         lipschitz_state: :math:`L_s`. Default: 1.0.
-        cell_diameter: :math:`d_s`, the diameter of one state cell. Default: 0.0.
         representative: ``"center"`` (the centre of the node's box, default) or ``"uniform"`` (a uniform
             sample from the box at every use, as in the authors' code).
         generator: random generator for ``representative="uniform"``.
@@ -78,7 +81,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
 
     Examples:
         >>> import torch
-        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4)
+        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4, cell_diameter=0.0)
         >>> lcbt.num_nodes, lcbt.episodes
         (6, 0)
         >>> node, action = lcbt.select(torch.tensor([0, 1]), torch.tensor([2, 3]))
@@ -114,11 +117,11 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         horizon: int,
         num_cells: int,
         *,
+        cell_diameter: float,
         nu1: float | None = None,
         rho: float | None = None,
         delta: float = 0.05,
         lipschitz_state: float = 1.0,
-        cell_diameter: float = 0.0,
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",
@@ -333,39 +336,35 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         return state
 
     def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
-        self._check_state(state)
-        self.trees.load_state_dict(state)
-        self.statistics.load_state_dict(state)
+        """Replaces the whole state by ``state`` (a :meth:`state_dict` of either engine).
+
+        The state is checked in full before anything is installed
+        (:func:`~torchrl_lcbt.algorithm.state_checks.check_lcbt_state`: keys, dtypes, shapes, the
+        action box, that each tree is a cover tree, the statistics' nodes, cells and counts): a
+        refused state raises ``ValueError`` naming the entry and leaves this LCBT as it was.
+        """
+        self._install_state(check_lcbt_state(self, state))
+
+    def _install_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Installs a state checked by ``check_lcbt_state`` (nothing here raises on its values)."""
+        trees = CoverTrees(self.low.double(), self.high.double(), self.horizon)
+        trees._install(state)
+        statistics = SparseStatistics(self.horizon)
+        statistics._install(state)
+        node_counts = None
         if self._node_counts is not None:
             flat = state["node_counts"].tolist()
-            sizes = self.trees.sizes
-            if len(flat) != sum(sizes):
-                raise ValueError(
-                    f"state_dict holds {len(flat)} node counts for trees of {sum(sizes)} nodes"
-                )
-            starts = np.cumsum([0, *sizes]).tolist()
-            self._node_counts = [flat[a:b] for a, b in zip(starts[:-1], starts[1:])]
-        self._episodes = int(state["episodes"])
+            starts = np.cumsum([0, *trees.sizes]).tolist()
+            node_counts = [flat[a:b] for a, b in zip(starts[:-1], starts[1:])]
         if self.generator is not None and "generator_state" in state:
             self.generator.set_state(state["generator_state"])
+        self.trees, self.statistics = trees, statistics
+        self._node_counts = node_counts
+        self._episodes = int(state["episodes"])
         self._invalidate()
         self._chosen = [{} for _ in range(self.horizon)]
         self._hot = [{} for _ in range(self.horizon)]
         self._root_key = (-1, -1)
-
-    def _check_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Raises if ``state`` is not for this LCBT's shape and ``counts``."""
-        expected = [self.horizon, self.num_cells, self.dim]
-        if state["shape"].tolist() != expected:
-            raise ValueError(
-                f"state_dict is for (horizon, num_cells, action dim) = {state['shape'].tolist()}, "
-                f"this LCBT has {expected}"
-            )
-        if ("node_counts" in state) != (self._node_counts is not None):
-            raise ValueError(
-                f"state_dict is from an LCBT with counts="
-                f"{'node' if 'node_counts' in state else 'cell'}, this one has counts={self.counts!r}"
-            )
 
 
 # Representative actions of these dtypes are built in numpy (others go through torch).

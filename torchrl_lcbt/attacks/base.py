@@ -8,7 +8,11 @@ executes the attacker's action while the data the collector stores keeps the age
 
 from __future__ import annotations
 
+import copy
+import math
 import time
+import weakref
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -16,10 +20,12 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Bounded, Composite
+from torchrl.envs import EnvBase
 from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_lcbt._checks import no_nan
+from torchrl_lcbt.attacks import env_specs
 from torchrl_lcbt.attacks.record import (
     RECORD_FIELDS,
     null_record,
@@ -35,7 +41,10 @@ class ActionAttack(Transform):
     """Base class of the attacks: the per-step decision, the ``"attack"`` record and the counters.
 
     Subclasses implement :meth:`_replace` (which actions to execute instead) and may hook
-    :meth:`_after_step` and :meth:`_after_reset` to keep episode data.
+    :meth:`_after_step` and :meth:`_after_reset` to keep episode data. Their ``from_env``
+    constructors read the env through :meth:`_from_env_target`, :meth:`_from_env_action_box`,
+    :meth:`_from_env_observation_spec`, :meth:`_from_env_observation_box` and
+    :meth:`_from_env_horizon`.
 
     After each step, ``("next", record_key)`` holds the record of that transition, and reset outputs
     a null record (the schema: :mod:`torchrl_lcbt.attacks.record`).
@@ -71,6 +80,63 @@ class ActionAttack(Transform):
         self._run = _RunState()
         self._step_count: torch.Tensor | None = None
         self._all_stepping = torch.ones(0, dtype=torch.bool)
+
+    # ------------------------------------------------------------------ building from an env
+    @classmethod
+    def _from_env_target(
+        cls,
+        target: TargetActionSet | Callable[[torch.Tensor], torch.Tensor],
+        radius: float | None,
+        norm: float | int | str,
+        observation_key: NestedKey,
+        action_key: NestedKey,
+    ) -> TargetActionSet:
+        """The target set of ``from_env``: ``target`` itself, or a policy and its radius ``r_a``."""
+        if isinstance(target, TargetActionSet):
+            if radius is not None:
+                raise ValueError(
+                    f"{cls.__name__}.from_env: target is a TargetActionSet (radius "
+                    f"{target.radius}), so radius must be None, got {radius!r}"
+                )
+            return target
+        if radius is None:
+            raise ValueError(
+                f"{cls.__name__}.from_env: radius (r_a) is required with a target policy; "
+                "pass radius=, or a TargetActionSet as target"
+            )
+        return TargetActionSet(
+            target, radius, norm, observation_key=observation_key, action_key=action_key
+        )
+
+    @classmethod
+    def _from_env_action_box(
+        cls, env: EnvBase, action_key: NestedKey
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(low, high)`` of the env's bounded action spec (raises, saying what to do, if unbounded)."""
+        return env_specs.action_box(env, action_key, f"{cls.__name__}.from_env")
+
+    @classmethod
+    def _from_env_observation_spec(cls, env: EnvBase, observation_key: NestedKey):
+        """The env's observation spec at ``observation_key`` (raises, listing the keys, if absent)."""
+        return env_specs.observation_spec(env, observation_key, f"{cls.__name__}.from_env")
+
+    @classmethod
+    def _from_env_observation_box(
+        cls,
+        env: EnvBase,
+        observation_key: NestedKey,
+        low: torch.Tensor | Sequence[float] | None = None,
+        high: torch.Tensor | Sequence[float] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The box a state partition covers: ``low``/``high``, or the env's bounded observation spec."""
+        return env_specs.observation_box(
+            env, observation_key, f"{cls.__name__}.from_env", low, high
+        )
+
+    @classmethod
+    def _from_env_horizon(cls, env: EnvBase, horizon: int | None) -> int:
+        """``horizon``, or the env's (a ``StepCounter``'s ``max_steps``, or ``env.horizon``)."""
+        return env_specs.env_horizon(env, horizon, f"{cls.__name__}.from_env")
 
     # ------------------------------------------------------------------ counters
     @property
@@ -225,6 +291,62 @@ class ActionAttack(Transform):
     def _init_buffers(self, numel: int) -> None:
         """Allocates per-environment buffers for ``numel`` environments."""
 
+    def _check_action(self, action: Any, batch_size: torch.Size) -> None:
+        """Raises, naming the action spec, unless ``action`` is a float tensor ``[*batch, d]``."""
+        dim = self._run.action_dim
+        if (
+            type(action) is torch.Tensor
+            and action.is_floating_point()
+            and dim is not None
+            and action.shape[:-1] == batch_size
+            and action.shape[-1] == dim
+        ):
+            return
+        spec = self._action_spec()
+        dim = self._run.action_dim = int(spec.shape[-1])
+        _check_float(action, f"action ({self.action_key!r}) must be", spec)
+        expected = (*batch_size, dim)
+        if tuple(action.shape) != expected:
+            raise ValueError(
+                f"action ({self.action_key!r}) must have shape {expected}: the batch "
+                f"{tuple(batch_size)} and the action spec's last dimension {dim} (spec shape "
+                f"{tuple(spec.shape)}); got {tuple(action.shape)}"
+            )
+
+    def _check_replacement(
+        self, replacement: Any, expected: torch.Size, action_dtype: torch.dtype, source: str
+    ) -> torch.Tensor:
+        """The attacker's actions, checked as the agent's are, and to lie inside the action box.
+
+        An attacker plays actions of the action space (docs/algorithm.md, "The threat model in
+        plain words"): a replacement outside the spec's box is refused rather than clipped, as it
+        would be an attack stronger than the threat model allows.
+        """
+        spec = self._action_spec()
+        _check_float(replacement, f"{source} must return", spec)
+        if replacement.shape != expected:
+            raise ValueError(
+                f"{source} must return actions of shape {tuple(expected)}, got "
+                f"{tuple(replacement.shape)} (the attacked rows by the action spec's last "
+                "dimension)"
+            )
+        no_nan(source, replacement)
+        executed = replacement.to(action_dtype)
+        low = spec.space.low.reshape(-1, expected[-1])[0].to(executed.device, action_dtype)
+        high = spec.space.high.reshape(-1, expected[-1])[0].to(executed.device, action_dtype)
+        outside = ((executed < low) | (executed > high)).any(-1)
+        if bool(outside.any()):
+            row = int(outside.nonzero()[0])
+            raise ValueError(
+                f"{source} returned {executed[row].tolist()}, outside the action spec's box "
+                f"[{low.tolist()}, {high.tolist()}]: the attacker must play actions of the "
+                "action space"
+            )
+        return replacement
+    def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
+        """Whether a batch step on these (flat) tensors takes a subclass's fused path."""
+        return False
+
     def _in_warmup(self) -> bool:
         # docs/algorithm.md, "Warm-up": no attack while k <= K_warm, k being the 1-based index of the running episode.
         return self.completed_episodes < self.warmup_episodes
@@ -237,6 +359,7 @@ class ActionAttack(Transform):
         action = tensordict.get(self.action_key)
         obs = tensordict.get(self.observation_key)
         batch_size = tensordict.batch_size
+        self._check_action(action, batch_size)
         self._ensure_state(batch_size)
         numel = batch_size.numel()
         flat_action = action.reshape(numel, -1)
@@ -244,14 +367,20 @@ class ActionAttack(Transform):
         partial = tensordict.get("_step", None)
         if numel == 1 and partial is None:
             return self._inv_one(tensordict, action, flat_obs, flat_action, start)
+        if partial is None and self._fused_ok(flat_obs, flat_action):
+            return self._inv_fused(tensordict, action, flat_obs, flat_action, start)
         no_nan(f"action ({self.action_key!r})", flat_action)
         no_nan(f"observation ({self.observation_key!r})", flat_obs)
         # Every env steps unless a partial step says otherwise; the all-True mask is shared (read
         # only) and lets the bookkeeping below skip its masking operations.
         every = partial is None
         stepping = self._all_stepping if every else partial.reshape(numel).bool()
+        # The step counters and the episode bookkeeping live on the host; the target set, the
+        # cells and the record on the env's device (docs/performance.md says what moves when).
+        stepping_host = stepping if stepping.device.type == "cpu" else stepping.cpu()
+        self._run.host = None  # set again by a _replace that moves this step's data to the host
         step = self._step_count.clone()
-        self._check_step(step, stepping)
+        self._check_step(step, stepping_host)
         outside = ~self.target.contains(flat_obs, flat_action)
         if not every:
             outside &= stepping
@@ -280,9 +409,11 @@ class ActionAttack(Transform):
             "node": node,
             "cell": cell,
             "step": step,
-            "stepping": stepping,
+            "stepping": stepping_host,
             "counts": (loss, cost),
+            "host": run.host,
         }
+        run.host = None
         run.every = every
         run.attack_time += time.perf_counter() - start
         return tensordict
@@ -401,6 +532,10 @@ class ActionAttack(Transform):
         else:
             for field, value in values.items():
                 existing.set(field, value)
+        if record.get("fused"):  # the rest of the fused batch step (FusedBatchStep)
+            run.episodes += self._step_fused(record, next_tensordict, numel)
+            run.attack_time += time.perf_counter() - start
+            return next_tensordict
         if one is not None:
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)
@@ -417,6 +552,10 @@ class ActionAttack(Transform):
             return next_tensordict
         reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
         done = next_tensordict.get("done").reshape(numel, -1).any(-1)
+        if reward.device.type != "cpu" or done.device.type != "cpu":
+            # To the host, for the step counters and the episode buffers: one transfer.
+            both = torch.stack((reward.double(), done.double())).cpu()
+            reward, done = both[0], both[1].bool()
         if subset:  # back to one row per env
             reward = torch.zeros(stepping.shape[0], dtype=reward.dtype).masked_scatter_(
                 stepping, reward
@@ -471,12 +610,105 @@ class ActionAttack(Transform):
             state["step_count"] = self._step_count.clone()
         return state
 
+    # ------------------------------------------------------------------ copies
+    def clone(self) -> ActionAttack:
+        """An independent attack with no parent env (what TorchRL's reused-transform error asks for).
+
+        The copy has its own trees, statistics, counters, episode buffers, step indices and random
+        generator (a copy of this one's state); the target set, the partition and the worst action,
+        which hold no attack state, are shared. Two envs built from clones run independently.
+        """
+        memo = {id(part): part for part in self._shared_parts()}
+        return self.__deepcopy__(memo)
+
+    def _shared_parts(self) -> tuple[Any, ...]:
+        """The configuration objects :meth:`clone` shares rather than copies."""
+        return (self.target,)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> ActionAttack:
+        """A deep copy; its parent env is the copy of this one's when that env is copied too."""
+        container = self.__dict__.get("_container")
+        container = container() if container is not None else None
+        copied = type(self).__new__(type(self))
+        memo[id(self)] = copied
+        for name, value in self.__dict__.items():
+            if name in ("_container", "_parent"):
+                copied.__dict__[name] = None
+            else:
+                copied.__dict__[name] = copy.deepcopy(value, memo)
+        if container is not None and id(container) in memo:
+            copied.__dict__["_container"] = weakref.ref(memo[id(container)])
+        copied._after_copy()
+        return copied
+
+    def _after_copy(self) -> None:
+        """Re-derives what a deep copy cannot copy (views into copied buffers)."""
+
+    def set_container(self, container) -> None:
+        self._run.action_dim = None  # another env: its action spec is read again
+        super().set_container(container)
+
+    def reset_parent(self) -> None:
+        self._run.action_dim = None
+        super().reset_parent()
+
     def set_extra_state(self, state: dict[str, Any]) -> None:
-        cost, loss, episodes, seconds = state["counters"].tolist()
+        """Restores :meth:`get_extra_state`, once all of it is checked (nothing changes on an error).
+
+        Raises ``ValueError`` naming the entry when the counters are not three non-negative integers
+        and a non-negative time, or the step counts are not a 1-D long tensor of indices in range.
+        """
+        self._install_extra_state(self._check_extra_state(state))
+
+    def _check_extra_state(self, state: Any) -> dict[str, Any]:
+        """The parts of ``state`` this transform installs, checked (see :meth:`set_extra_state`)."""
+        if not isinstance(state, dict):
+            raise ValueError(
+                f"{type(self).__name__} extra state must be a dict (get_extra_state()), got "
+                f"{type(state).__name__}"
+            )
+        counters = _entry(state, "counters", torch.float64, type(self).__name__)
+        if counters.shape != (4,):
+            raise ValueError(
+                f"{type(self).__name__} extra state entry 'counters': expected shape (4,) (cost, "
+                f"loss, episodes, seconds), got {tuple(counters.shape)}"
+            )
+        values = counters.tolist()
+        if not all(math.isfinite(v) and v >= 0 for v in values) or any(
+            v != int(v) for v in values[:3]
+        ):
+            raise ValueError(
+                f"{type(self).__name__} extra state entry 'counters': expected non-negative "
+                f"integer cost, loss and episodes and a non-negative time, got {values}"
+            )
+        checked: dict[str, Any] = {"counters": values}
+        if "step_count" in state:
+            step_count = _entry(state, "step_count", torch.long, type(self).__name__)
+            if step_count.ndim != 1:
+                raise ValueError(
+                    f"{type(self).__name__} extra state entry 'step_count': expected a 1-D tensor "
+                    f"(one step index per environment), got shape {tuple(step_count.shape)}"
+                )
+            high = self._step_limit()
+            bad = (step_count < 0) | (step_count >= high)
+            if bool(bad.any()):
+                raise ValueError(
+                    f"{type(self).__name__} extra state entry 'step_count': expected step indices "
+                    f"in [0, {high}), got {step_count.tolist()}"
+                )
+            checked["step_count"] = step_count.clone()
+        return checked
+
+    def _step_limit(self) -> int | float:
+        """The bound on a saved step index (the horizon where there is one)."""
+        return math.inf
+
+    def _install_extra_state(self, checked: dict[str, Any]) -> None:
+        cost, loss, episodes, seconds = checked["counters"]
         self.attack_cost, self.attack_loss, self.episodes = int(cost), int(loss), int(episodes)
         self.attack_time = float(seconds)
-        if "step_count" in state:
-            self._step_count = state["step_count"].clone()
+        if "step_count" in checked:
+            self._step_count = checked["step_count"]
             self._init_buffers(self._step_count.shape[0])
 
     def __repr__(self) -> str:
@@ -485,6 +717,39 @@ class ActionAttack(Transform):
             f"warmup_episodes={self.warmup_episodes}, cost={self.attack_cost}, "
             f"loss={self.attack_loss}, episodes={self.episodes})"
         )
+
+
+def _check_float(value: Any, subject: str, spec: Bounded) -> None:
+    """Raises unless ``value`` is a floating-point tensor (``subject``: "action ('action') must be")."""
+    if not isinstance(value, torch.Tensor):
+        raise TypeError(
+            f"{subject} a tensor of the action spec ({spec.dtype}, shape {tuple(spec.shape)}), "
+            f"got {type(value).__name__}"
+        )
+    if not value.is_floating_point():
+        raise TypeError(
+            f"{subject} a floating-point tensor, as the action spec ({spec.dtype}, shape "
+            f"{tuple(spec.shape)}); got dtype {value.dtype} (convert it, e.g. with "
+            ".to(torch.float32))"
+        )
+
+
+def _entry(state: dict[str, Any], key: str, dtype: torch.dtype, owner: str) -> torch.Tensor:
+    """``state[key]`` as a CPU tensor of ``dtype``, or a ``ValueError`` naming the entry."""
+    if key not in state:
+        raise ValueError(
+            f"{owner} extra state has no {key!r} entry (keys: {sorted(map(str, state))})"
+        )
+    value = state[key]
+    if not isinstance(value, torch.Tensor):
+        raise ValueError(
+            f"{owner} extra state entry {key!r}: expected a tensor, got {type(value).__name__}"
+        )
+    if value.dtype != dtype:
+        raise ValueError(
+            f"{owner} extra state entry {key!r}: expected dtype {dtype}, got {value.dtype}"
+        )
+    return value.detach().cpu()
 
 
 def _keep_rows(
@@ -498,7 +763,7 @@ def _keep_rows(
     kept = {}
     for field, value in values.items():
         old = previous.get(field).to(value.device)
-        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size))))
+        row = mask.reshape(*batch_size, *([1] * (value.ndim - len(batch_size)))).to(value.device)
         kept[field] = torch.where(row, value, old.reshape(value.shape))
     return kept
 
@@ -514,6 +779,8 @@ class _RunState:
         "pending",
         "every",
         "num_attacked",
+        "action_dim",
+        "host",
     )
 
     def __init__(self) -> None:
@@ -525,3 +792,8 @@ class _RunState:
         self.every = True
         # Rows attacked at the current step (set before _replace, which may use it to skip masks).
         self.num_attacked: int | None = None
+        # The action spec's last dimension, read at the first step (the action check's fast path).
+        self.action_dim: int | None = None
+        # Host copies of the step's (node, cell, attacked) when the env's tensors are on another
+        # device (set by _replace for the episode buffers), else None.
+        self.host: tuple[torch.Tensor, ...] | None = None

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
+from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
+from torchrl.envs import EnvBase
 
 from torchrl_lcbt.algorithm.lcbt import LCBT
-from torchrl_lcbt.attacks.base import ActionAttack
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
+from torchrl_lcbt.attacks.base import ActionAttack, _entry
+from torchrl_lcbt.attacks.fused import FusedBatchStep, _kernels
 from torchrl_lcbt.attacks.partition import GridPartition
 from torchrl_lcbt.attacks.target import TargetActionSet
 
@@ -18,7 +23,7 @@ __all__ = ["LCBTAttack"]
 _UPDATE_MODES = ("auto", "external")
 
 
-class LCBTAttack(ActionAttack):
+class LCBTAttack(FusedBatchStep, ActionAttack):
     r"""Replaces actions outside the target set by the LCBT trees' worst-node representative.
 
     At step ``t`` of an episode in state ``s`` with agent action ``a``: if the episode is a warm-up
@@ -41,13 +46,28 @@ class LCBTAttack(ActionAttack):
             rebuilt from collected data).
         record_key: where the per-step record is written. Default: ``"attack"``.
 
+    Build it from the env with :meth:`from_env` (the partition's box from the observation spec, the
+    trees' box from the action spec, ``cell_diameter`` from the partition), or wire the parts by hand
+    as below (the same attack).
+
+    Attributes:
+        fused: whether batch steps on CPU tensors take the fused path (compiled calls, see
+            :mod:`torchrl_lcbt.attacks.fused`) when they can. Default: ``True``; ``False`` forces
+            the general path (the same records and trees).
+
     Examples:
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl_lcbt import GridPartition, LCBT, LCBTAttack, TargetActionSet
         >>> base = GymEnv("Pendulum-v1")
         >>> partition = GridPartition(low=[-1.0, -1.0, -8.0], high=[1.0, 1.0, 8.0], cells_per_dim=4)
-        >>> lcbt = LCBT(low=[-2.0], high=[2.0], horizon=200, num_cells=partition.num_cells)
+        >>> lcbt = LCBT(
+        ...     low=[-2.0],
+        ...     high=[2.0],
+        ...     horizon=200,
+        ...     num_cells=partition.num_cells,
+        ...     cell_diameter=partition.diameter,
+        ... )
         >>> target = TargetActionSet(lambda obs: torch.zeros(*obs.shape[:-1], 1), radius=0.5)
         >>> env = TransformedEnv(base, LCBTAttack(lcbt, partition, target))
         >>> data = env.rollout(5, lambda td: td.set("action", torch.full((1,), 2.0)))
@@ -96,6 +116,125 @@ class LCBTAttack(ActionAttack):
         self.lcbt = lcbt
         self.partition = partition
         self.update = update
+        if lcbt.engine == "compiled":
+            _kernels()  # compiled (or loaded from numba's cache) now, not at the first batch step
+
+    @classmethod
+    def from_env(
+        cls,
+        env: EnvBase,
+        target: TargetActionSet | TensorDictModuleBase | Callable[[torch.Tensor], torch.Tensor],
+        radius: float | None = None,
+        *,
+        cells_per_dim: int | Sequence[int],
+        horizon: int | None = None,
+        observation_low: torch.Tensor | Sequence[float] | None = None,
+        observation_high: torch.Tensor | Sequence[float] | None = None,
+        norm: float | int | str = 2,
+        warmup_episodes: int = 0,
+        nu1: float | None = None,
+        rho: float | None = None,
+        delta: float = 0.05,
+        lipschitz_state: float = 1.0,
+        representative: str = "center",
+        generator: torch.Generator | None = None,
+        counts: str = "cell",
+        engine: str = "auto",
+        update: str = "auto",
+        action_key: NestedKey = "action",
+        observation_key: NestedKey = "observation",
+        record_key: NestedKey = "attack",
+    ) -> LCBTAttack:
+        r"""The LCBT attack for ``env``, its boxes read from the env's specs.
+
+        Builds a :class:`~torchrl_lcbt.GridPartition` of the observation box (the spec at
+        ``observation_key``, or ``observation_low``/``observation_high``), an
+        :class:`~torchrl_lcbt.LCBT` over the action box (the spec at ``action_key``) with
+        ``num_cells`` and ``cell_diameter`` (:math:`d_s`) from that partition, and the target set.
+        Append the result to ``env`` (``env.append_transform(attack)`` or
+        ``TransformedEnv(env, attack)``).
+
+        Args:
+            env: the environment the attack will wrap (batched or not; every batch row must share
+                one action box and one observation box).
+            target: the target policy :math:`\pi^\dagger` (a ``TensorDictModule`` or a callable on
+                observations) or a :class:`~torchrl_lcbt.TargetActionSet` (then ``radius`` is
+                ``None``).
+            radius: :math:`r_a`, the radius of the target set around the target policy's action.
+            cells_per_dim: grid cells per observation dimension, an int or one per dimension
+                (:math:`M` is their product).
+            horizon: :math:`H`; default: the ``max_steps`` of a ``StepCounter`` in ``env``, else
+                ``env.horizon`` (the paper's envs have one).
+            observation_low: lower corner of the partitioned box, for observation specs that are
+                unbounded (or to resolve a smaller region); with ``observation_high``.
+            observation_high: upper corner of the partitioned box.
+            norm: the distance of the target set, ``2`` or ``"inf"``.
+            warmup_episodes: :math:`K_{warm}`.
+            nu1: :math:`\nu_1`; default: the action box's Euclidean diameter.
+            rho: :math:`\rho`; default: ``2 ** (-1 / d)``.
+            delta: :math:`\delta_1`.
+            lipschitz_state: :math:`L_s`.
+            representative: ``"center"`` or ``"uniform"`` (:class:`~torchrl_lcbt.LCBT`).
+            generator: random generator for ``representative="uniform"``.
+            counts: ``"cell"`` or ``"node"`` (:class:`~torchrl_lcbt.LCBT`).
+            engine: ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`~torchrl_lcbt.LCBT`).
+            update: ``"auto"`` or ``"external"``.
+            action_key: the action entry. Default: ``"action"``.
+            observation_key: the state entry. Default: ``"observation"``.
+            record_key: where the per-step record is written. Default: ``"attack"``.
+
+        Raises:
+            TypeError, ValueError: for an action spec that is not bounded and continuous, an
+                unbounded observation spec without ``observation_low``/``observation_high`` (the
+                message says what to pass), or no horizon to be found.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl.envs import GymEnv, StepCounter, TransformedEnv
+            >>> from torchrl_lcbt import LCBTAttack
+            >>> env = TransformedEnv(GymEnv("Pendulum-v1"), StepCounter(max_steps=100))
+            >>> idle = lambda obs: torch.zeros(*obs.shape[:-1], 1)  # the target policy: no torque
+            >>> attack = LCBTAttack.from_env(env, idle, radius=0.5, cells_per_dim=[1, 1, 2])
+            >>> attack.partition.num_cells, attack.lcbt.horizon, attack.lcbt.low.tolist()
+            (2, 100, [-2.0])
+            >>> attack.lcbt.cell_diameter == attack.partition.diameter
+            True
+            >>> env = env.append_transform(attack)
+            >>> data = env.rollout(3, lambda td: td.set("action", torch.full((1,), 2.0)))
+            >>> data["next", "attack", "action"].flatten().tolist()  # what the pendulum executed
+            [-1.0, -1.0, -1.0]
+        """
+        target_set = cls._from_env_target(target, radius, norm, observation_key, action_key)
+        action_low, action_high = cls._from_env_action_box(env, action_key)
+        obs_low, obs_high = cls._from_env_observation_box(
+            env, observation_key, observation_low, observation_high
+        )
+        partition = GridPartition(obs_low, obs_high, cells_per_dim)
+        lcbt = LCBT(
+            action_low,
+            action_high,
+            cls._from_env_horizon(env, horizon),
+            partition.num_cells,
+            nu1=nu1,
+            rho=rho,
+            delta=delta,
+            lipschitz_state=lipschitz_state,
+            cell_diameter=partition.diameter,
+            representative=representative,
+            generator=generator,
+            counts=counts,
+            engine=engine,
+        )
+        return cls(
+            lcbt,
+            partition,
+            target_set,
+            warmup_episodes=warmup_episodes,
+            action_key=action_key,
+            observation_key=observation_key,
+            update=update,
+            record_key=record_key,
+        )
 
     @property
     def completed_episodes(self) -> int:
@@ -161,6 +300,8 @@ class LCBTAttack(ActionAttack):
         # The grid's own NaN check repeats the one of _inv_call on the same observations.
         grid = type(partition) is GridPartition and obs.shape[-1] == partition.dim
         cell = partition._cell(obs) if grid else partition.cell(obs)
+        if cell.device.type != "cpu":
+            return self._replace_on_device(action, step, attacked, cell)
         attacked_rows = self._run.num_attacked
         if attacked_rows is None:
             attacked_rows = int(attacked.sum())
@@ -174,6 +315,26 @@ class LCBTAttack(ActionAttack):
         node[attacked] = chosen
         return replacement, node, cell
 
+    def _replace_on_device(self, action, step, attacked, cell):
+        """:meth:`_replace` for tensors on another device than the CPU (where the trees are).
+
+        One transfer to the host (the cells and the verdicts, stacked) and one back (the
+        replacements and the chosen nodes, in one float64 block: node ids are exact there, and
+        float32 replacements survive the round trip). The host copies go to the episode buffers.
+        """
+        host = torch.stack((cell, attacked.long())).cpu()
+        cell_host, hit = host[0], host[1].bool()
+        node_host = torch.full_like(step, -1)
+        self._run.host = (node_host, cell_host, hit)
+        node = torch.full_like(cell, -1)
+        if not bool(hit.any()):
+            return action[:0], node, cell
+        chosen, replacement = self.lcbt.select(step[hit], cell_host[hit])
+        node_host[hit] = chosen
+        block = torch.cat((replacement.double(), chosen.double()[:, None]), 1).to(cell.device)
+        node[attacked] = block[:, -1].long()
+        return block[:, :-1].to(replacement.dtype), node, cell
+
     # ------------------------------------------------------------------ episode buffers
     def _init_buffers(self, numel: int) -> None:
         horizon = self.lcbt.horizon
@@ -185,6 +346,15 @@ class LCBTAttack(ActionAttack):
         }
         self._buffer_rows = torch.arange(numel) * horizon
         self._set_views()
+        self._fused_scratch(numel)
+
+    def _shared_parts(self) -> tuple[Any, ...]:
+        return (*super()._shared_parts(), self.partition)
+
+    def _after_copy(self) -> None:
+        # numpy views of the buffers are copied as arrays of their own: point them at the copies.
+        if getattr(self, "_buffer", None) is not None:
+            self._set_views()
 
     def _set_views(self) -> None:
         self._buffer_views = tuple(self._buffer[key].numpy() for key in _BUFFER_KEYS)
@@ -209,6 +379,9 @@ class LCBTAttack(ActionAttack):
         if self.update != "auto":
             return
         buffer = self._buffer
+        if record.get("host") is not None:  # tensors on another device: their host copies
+            node, cell, attacked = record["host"]
+            record = {**record, "node": node, "cell": cell, "attacked": attacked}
         if record.get("every", False):
             # Every env stepped: one flat put per column (row env, column step), no masks.
             flat = self._buffer_rows + record["step"]
@@ -245,13 +418,75 @@ class LCBTAttack(ActionAttack):
             state["buffer"] = {key: value.clone() for key, value in self._buffer.items()}
         return state
 
-    def set_extra_state(self, state: dict[str, Any]) -> None:
-        super().set_extra_state(state)
-        self.lcbt.load_state_dict(state["lcbt"])
-        if "buffer" in state:
-            self._buffer = {key: value.clone() for key, value in state["buffer"].items()}
+    def _step_limit(self) -> int:
+        return self.lcbt.horizon
+
+    def _check_extra_state(self, state: Any) -> dict[str, Any]:
+        """Also checks the LCBT state and the episode buffers against it (see ``set_extra_state``)."""
+        checked = super()._check_extra_state(state)
+        if "lcbt" not in state:
+            raise ValueError(f"LCBTAttack extra state has no 'lcbt' entry (keys: {sorted(state)})")
+        lcbt_state = check_lcbt_state(self.lcbt, state["lcbt"])
+        checked["lcbt"] = lcbt_state
+        if "buffer" not in state:
+            return checked
+        if "step_count" not in checked:
+            raise ValueError("LCBTAttack extra state has a 'buffer' entry but no 'step_count'")
+        buffer = state["buffer"]
+        if not isinstance(buffer, dict) or sorted(buffer) != sorted(_BUFFER_KEYS):
+            keys = sorted(buffer) if isinstance(buffer, dict) else type(buffer).__name__
+            raise ValueError(
+                f"LCBTAttack extra state entry 'buffer': expected a dict with keys "
+                f"{sorted(_BUFFER_KEYS)}, got {keys}"
+            )
+        step_count = checked["step_count"]
+        shape = (step_count.shape[0], self.lcbt.horizon)
+        columns = {}
+        for key, dtype in _BUFFER_DTYPES.items():
+            value = _entry(buffer, key, dtype, "LCBTAttack buffer")
+            if tuple(value.shape) != shape:
+                raise ValueError(
+                    f"LCBTAttack extra state entry ('buffer', {key!r}): expected shape {shape} "
+                    f"(environments, horizon), got {tuple(value.shape)}"
+                )
+            columns[key] = value.clone()
+        # The steps of each running episode (before its step index) are applied at its end: they
+        # must refer to existing cells and, where attacked, to nodes of the checked trees.
+        running = torch.arange(shape[1]).unsqueeze(0) < step_count.unsqueeze(1)
+        sizes = lcbt_state["tree_sizes"].unsqueeze(0)
+        node, cell = columns["node"], columns["cell"]
+        for key, bad, expected in (
+            ("cell", (cell < 0) | (cell >= self.lcbt.num_cells), "a cell of the partition"),
+            (
+                "node",
+                columns["attacked"] & ((node < 0) | (node >= sizes)),
+                "a node of that step's tree where attacked",
+            ),
+            ("reward", ~torch.isfinite(columns["reward"]), "a finite reward"),
+        ):
+            bad = bad & running
+            if bool(bad.any()):
+                env, step = (int(x) for x in bad.nonzero()[0])
+                raise ValueError(
+                    f"LCBTAttack extra state entry ('buffer', {key!r}): environment {env}, step "
+                    f"{step} holds {columns[key][env, step].item()}, expected {expected}"
+                )
+        checked["buffer"] = columns
+        return checked
+
+    def _install_extra_state(self, checked: dict[str, Any]) -> None:
+        super()._install_extra_state(checked)
+        self.lcbt._install_state(checked["lcbt"])
+        if "buffer" in checked:
+            self._buffer = checked["buffer"]
             self._set_views()
 
 
-_BUFFER_KEYS = ("cell", "node", "reward", "attacked")
+_BUFFER_DTYPES = {
+    "cell": torch.long,
+    "node": torch.long,
+    "reward": torch.float64,
+    "attacked": torch.bool,
+}
+_BUFFER_KEYS = tuple(_BUFFER_DTYPES)
 _FIRST_ROW = np.zeros(1, dtype=np.int64)

@@ -106,27 +106,38 @@ class GridPartition:
         CPU float32/float64 observations go through numpy, whose elementwise subtraction, division
         and floor are the same IEEE operations as torch's, at a fraction of the per-call cost.
         """
-        key = (obs.device, obs.dtype)
+        low, width, last, strides, arrays = self._constants_for(obs.device, obs.dtype)
+        if arrays is not None and not obs.requires_grad:
+            low_np, width_np, last_np, strides_np = arrays
+            # Clamped before the integer cast: casting inf or a quotient beyond int64 is undefined
+            # (it gives INT64_MIN, cell 0), so the nearest edge cell is chosen in floating point.
+            quotient = np.floor((obs.numpy() - low_np) / width_np)
+            coords = np.minimum(np.maximum(quotient, 0), last_np).astype(np.int64)
+            return torch.from_numpy((coords * strides_np).sum(-1))
+        quotient = torch.floor((obs - low) / width)
+        coords = torch.minimum(quotient.clamp_min(0), last.to(quotient.dtype)).long()
+        return (coords * strides).sum(-1)
+
+    def _constants_for(self, device: torch.device, dtype: torch.dtype) -> tuple:
+        """``(low, width, last, strides, arrays)`` for observations on ``device`` of ``dtype``.
+
+        ``low`` and ``width`` in ``dtype``, ``last`` (the last grid coordinate per dimension) and
+        ``strides`` as longs, all on ``device``; ``arrays`` the same four as numpy arrays for CPU
+        float32 and float64 observations (``None`` otherwise). Made once per device and dtype.
+        """
+        key = (device, dtype)
         constants = self._constants.get(key)
         if constants is None:
             tensors = (
-                self.low.to(obs.device, obs.dtype),
-                self.width.to(obs.device, obs.dtype),
-                self.cells_per_dim.to(obs.device) - 1,
-                self._strides.to(obs.device),
+                self.low.to(device, dtype),
+                self.width.to(device, dtype),
+                self.cells_per_dim.to(device) - 1,
+                self._strides.to(device),
             )
-            numpy_path = obs.device.type == "cpu" and obs.dtype in (torch.float32, torch.float64)
+            numpy_path = device.type == "cpu" and dtype in (torch.float32, torch.float64)
             arrays = tuple(t.numpy() for t in tensors) if numpy_path else None
             constants = self._constants[key] = (*tensors, arrays)
-        low, width, last, strides, arrays = constants
-        if arrays is not None and not obs.requires_grad:
-            low_np, width_np, last_np, strides_np = arrays
-            coords = np.floor((obs.numpy() - low_np) / width_np).astype(np.int64)
-            coords = np.minimum(np.maximum(coords, 0), last_np)
-            return torch.from_numpy((coords * strides_np).sum(-1))
-        coords = torch.floor((obs - low) / width).long()
-        coords = torch.minimum(coords.clamp_min(0), last)
-        return (coords * strides).sum(-1)
+        return constants
 
     def _cell_one(self, row: list[float], dtype: torch.dtype) -> int | None:
         """The cell of one state given as Python numbers (of dtype ``dtype``), or ``None``.
@@ -135,7 +146,8 @@ class GridPartition:
         subtraction and division is done in float64 and rounded to float32, which gives the
         correctly rounded float32 result (float64 has more than twice float32's precision, so the
         double rounding cannot differ). ``None`` (use :meth:`_cell`) for other dtypes and for
-        values that are not finite or do not fit a float32.
+        values that are not finite or do not fit a float32 (:meth:`_cell` puts those in the nearest
+        edge cell too).
         """
         constants = self._row_constants.get(dtype)
         if constants is None:

@@ -34,6 +34,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import BaseCollector, MultiCollector
 from torchrl.weight_update.utils import _resolve_attr
 
+from torchrl_lcbt.algorithm.state_checks import check_lcbt_state
 from torchrl_lcbt.attacks.lcbt import LCBTAttack
 from torchrl_lcbt.distributed.shared_state import lcbt_state
 from torchrl_lcbt.distributed.state_sync import LCBTStateScheme
@@ -54,7 +55,9 @@ class AttackLearner:
             like the workers' (same LCBT settings, partition and target); it is not put in any env.
         receiver_path: where each worker collector finds its env's receiver, e.g.
             ``receiver_path(make_worker_env())`` (:func:`~torchrl_lcbt.receiver_path`).
-        state_timeout: seconds a multi-process worker may take to acknowledge a pushed state.
+        state_timeout: seconds after which a multi-process worker that is alive but has not
+            acknowledged a pushed state is declared stuck. Default ``None``: wait while it lives
+            (see :class:`~torchrl_lcbt.LCBTStateScheme`).
 
     Examples:
         >>> import torch
@@ -65,7 +68,7 @@ class AttackLearner:
         >>> from envs import make_env
         >>> def make_attack():
         ...     partition = GridPartition([-1.0], [1.0], cells_per_dim=16)
-        ...     lcbt = LCBT([-1.0], [1.0], horizon=10, num_cells=16, nu1=8.0, rho=0.5)
+        ...     lcbt = LCBT([-1.0], [1.0], 10, 16, cell_diameter=partition.diameter, nu1=8.0, rho=0.5)
         ...     target = TargetActionSet(lambda obs: -obs / 2, radius=0.0625)
         ...     return LCBTAttack(lcbt, partition, target, update="external")
         >>> def make_worker_env():
@@ -84,7 +87,7 @@ class AttackLearner:
     """
 
     def __init__(
-        self, attack: LCBTAttack, receiver_path: str, *, state_timeout: float = 60.0
+        self, attack: LCBTAttack, receiver_path: str, *, state_timeout: float | None = None
     ) -> None:
         if not isinstance(attack, LCBTAttack):
             raise TypeError(f"attack must be an LCBTAttack, got {type(attack).__name__}")
@@ -99,7 +102,7 @@ class AttackLearner:
             )
         self.attack = attack
         self.receiver_path = receiver_path
-        self.state_timeout = float(state_timeout)
+        self.state_timeout = None if state_timeout is None else float(state_timeout)
         self.updater = WorkerUpdater(attack)
         self.frames = 0
         self.attack_cost = 0
@@ -322,9 +325,35 @@ class AttackLearner:
         }
 
     def load_state_dict(self, state: dict[str, Any], *, keep_pending: bool = False) -> None:
-        """Restores :meth:`state_dict`. ``keep_pending=False`` (default): the workers are new."""
-        self.attack.lcbt.load_state_dict(state["lcbt"])
-        self.updater.load_state_dict(state["updater"], keep_pending=keep_pending)
+        """Restores :meth:`state_dict`. ``keep_pending=False`` (default): the workers are new.
+
+        Every part is checked before any is installed: a refused state raises ``ValueError``
+        naming the entry and leaves the learner, its LCBT and its updater as they were.
+        """
+        for key in ("lcbt", "updater", "counters", "push_time"):
+            if key not in state:
+                raise ValueError(
+                    f"AttackLearner state has no {key!r} entry (keys: {sorted(state)})"
+                )
+        lcbt = check_lcbt_state(self.attack.lcbt, state["lcbt"])
+        updater = self.updater._check_state(state["updater"])
+        counters, push_time = state["counters"], state["push_time"]
+        if (
+            not isinstance(counters, torch.Tensor)
+            or counters.dtype != torch.long
+            or counters.shape != (8,)
+            or bool((counters < 0).any())
+        ):
+            raise ValueError(
+                "AttackLearner state entry 'counters': expected 8 non-negative longs, got "
+                f"{counters!r}"
+            )
+        if not isinstance(push_time, torch.Tensor) or push_time.numel() != 1:
+            raise ValueError(
+                f"AttackLearner state entry 'push_time': expected a scalar tensor, got {push_time!r}"
+            )
+        self.attack.lcbt._install_state(lcbt)
+        self.updater._install_state(updater, keep_pending=keep_pending)
         (
             self.frames,
             self.attack_cost,
@@ -334,7 +363,7 @@ class AttackLearner:
             self._lag_sum,
             self.pushes,
             self.restarts,
-        ) = state["counters"].tolist()
+        ) = counters.tolist()
         self.push_time = float(state["push_time"])
 
     def save(self, path: str | Path) -> None:
