@@ -18,7 +18,11 @@ import json
 import sys
 from pathlib import Path
 
-from torchrl_lcbt.trainers.reproduce import RunSpec, _growth, _mean, _run_one, _std
+from torchrl_lcbt.trainers.aggregate import _growth
+from torchrl_lcbt.trainers.aggregate import mean as _mean
+from torchrl_lcbt.trainers.aggregate import spread as _std
+from torchrl_lcbt.trainers.grids import RunSpec
+from torchrl_lcbt.trainers.runner import run_one as _run_one
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "docs" / "results" / "beyond"
