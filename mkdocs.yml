@@ -75,6 +75,7 @@ nav:
       - Env 3 Vehicle-5D: results/vehicle5d.md
       - Variants (faster setting): results/variants.md
       - Discussion: results/discussion.md
+  - Beyond the paper: beyond.md
   - Performance: performance.md
   - FAQ: faq.md
   - API reference: api.md

@@ -343,6 +343,7 @@ class ActionAttack(Transform):
                 "action space"
             )
         return replacement
+
     def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
         """Whether a batch step on these (flat) tensors takes a subclass's fused path."""
         return False
