@@ -21,9 +21,19 @@ def one_episode(lcbt):
 @pytest.mark.parametrize("width", [0.1, 0.5, 2.0])
 def test_lcbt_confidence_width_scales_beta_in_the_lower_bound(width):
     """L = Q_hat - c beta_h(T) - L_s d_s - nu1 rho^D, the same Q_hat and tree as the default."""
-    default = one_episode(LCBT([-1.0], [1.0], horizon=2, num_cells=2, engine="python"))
+    default = one_episode(
+        LCBT([-1.0], [1.0], horizon=2, num_cells=2, cell_diameter=0.0, engine="python")
+    )
     scaled = one_episode(
-        LCBT([-1.0], [1.0], horizon=2, num_cells=2, confidence_width=width, engine="python")
+        LCBT(
+            [-1.0],
+            [1.0],
+            horizon=2,
+            num_cells=2,
+            cell_diameter=0.0,
+            confidence_width=width,
+            engine="python",
+        )
     )
     size = 2.0 * 2.0**-1  # nu1 rho^D at D = 1
     for lcbt, scale in ((default, 1.0), (scaled, width)):
@@ -39,7 +49,15 @@ def test_lcbt_confidence_width_expands_earlier_when_narrower():
     """A narrower width meets nu1 rho^D >= c beta_h(T) after fewer visits: the trees grow sooner."""
     sizes = {}
     for width in (1.0, 0.05):
-        lcbt = LCBT([-1.0], [1.0], horizon=1, num_cells=1, confidence_width=width, engine="python")
+        lcbt = LCBT(
+            [-1.0],
+            [1.0],
+            horizon=1,
+            num_cells=1,
+            cell_diameter=0.0,
+            confidence_width=width,
+            engine="python",
+        )
         for _ in range(20):
             node, _ = lcbt.select(torch.tensor([0]), torch.tensor([0]))
             lcbt.update_episode(
@@ -55,9 +73,28 @@ def test_lcbt_confidence_width_expands_earlier_when_narrower():
 def test_lcbt_confidence_width_engines_and_checks():
     """auto picks the Python engine for c != 1, compiled refuses it, and c <= 0 is refused."""
     pytest.importorskip("numba")
-    assert LCBT([-1.0], [1.0], horizon=2, num_cells=2, confidence_width=0.5).engine == "python"
-    assert LCBT([-1.0], [1.0], horizon=2, num_cells=2).engine == "compiled"
+    assert (
+        LCBT([-1.0], [1.0], horizon=2, num_cells=2, cell_diameter=0.0, confidence_width=0.5).engine
+        == "python"
+    )
+    assert LCBT([-1.0], [1.0], horizon=2, num_cells=2, cell_diameter=0.0).engine == "compiled"
     with pytest.raises(ValueError, match="implements confidence_width=1 only, got 0.5"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=2, confidence_width=0.5, engine="compiled")
+        LCBT(
+            [-1.0],
+            [1.0],
+            horizon=2,
+            num_cells=2,
+            cell_diameter=0.0,
+            confidence_width=0.5,
+            engine="compiled",
+        )
     with pytest.raises(ValueError, match="confidence_width must be > 0, got 0.0"):
-        LCBT([-1.0], [1.0], horizon=2, num_cells=2, confidence_width=0.0, engine="python")
+        LCBT(
+            [-1.0],
+            [1.0],
+            horizon=2,
+            num_cells=2,
+            cell_diameter=0.0,
+            confidence_width=0.0,
+            engine="python",
+        )
