@@ -28,7 +28,13 @@ def engine_attack(engine: str, **kwargs) -> LCBTAttack:
     attack = make_attack(**kwargs)
     lcbt = attack.lcbt
     attack.lcbt = LCBT(
-        lcbt.low, lcbt.high, lcbt.horizon, lcbt.num_cells, nu1=lcbt.nu1, engine=engine
+        lcbt.low,
+        lcbt.high,
+        lcbt.horizon,
+        lcbt.num_cells,
+        nu1=lcbt.nu1,
+        cell_diameter=lcbt.cell_diameter,
+        engine=engine,
     )
     return attack
 
@@ -109,7 +115,7 @@ def test_attack_clone_shares_only_configuration():
 )
 def test_lcbt_infinite_rewards_are_refused_and_change_nothing(engine, reward, message):
     """inf, -inf, NaN and overflowing rewards raise before any statistic moves (no NaN stored)."""
-    lcbt = LCBT([-1.0], [1.0], horizon=3, num_cells=2, engine=engine)
+    lcbt = LCBT([-1.0], [1.0], horizon=3, num_cells=2, cell_diameter=0.0, engine=engine)
     lcbt.update_episode(
         torch.tensor([0, 1]), torch.tensor([1, 2]), torch.tensor([0.5, 1.0]), torch.ones(2).bool()
     )
@@ -356,9 +362,9 @@ def test_lcbt_state_over_another_box_is_refused_by_every_way_in():
     """load_state_dict, load_lcbt_state and set_extra_state refuse a state over another action box."""
     from torchrl_lcbt import load_lcbt_state
 
-    small = LCBT([-1.0], [1.0], horizon=10, num_cells=4)
+    small = LCBT([-1.0], [1.0], horizon=10, num_cells=4, cell_diameter=0.0)
     attack = make_attack()
-    attack.lcbt = LCBT([-2.0], [2.0], horizon=10, num_cells=4)
+    attack.lcbt = LCBT([-2.0], [2.0], horizon=10, num_cells=4, cell_diameter=0.0)
     before = attack.lcbt.state_dict()
     with pytest.raises(ValueError, match="another action box"):
         attack.lcbt.load_state_dict(small.state_dict())

@@ -27,7 +27,9 @@ from torchrl_lcbt import LCBT
 from torchrl_lcbt.algorithm import numba_available
 
 EXAMPLES = int(os.environ.get("LCBT_FUZZ_EXAMPLES", "40"))
-SETTINGS = dict(low=[-1.0, -2.0], high=[1.0, 2.0], horizon=3, num_cells=5, nu1=6.0, rho=0.6)
+SETTINGS = dict(
+    low=[-1.0, -2.0], high=[1.0, 2.0], horizon=3, num_cells=5, nu1=6.0, rho=0.6, cell_diameter=0.0
+)
 ENGINES = [
     ("python", "cell"),
     ("python", "node"),

@@ -435,6 +435,7 @@ def attack_settings(config: Config) -> dict[str, float | int | str | None]:
         "lipschitz_state": paper.lipschitz_state,
         "representative": "center",
         "counts": "cell",
+        "confidence_width": 1.0,
     }
     used = {"none": ("radius", "norm"), "oracle": _ORACLE_FIELDS}.get(config.attack, ATTACK_FIELDS)
     return {name: _default(getattr(config, name), defaults[name]) for name in used}

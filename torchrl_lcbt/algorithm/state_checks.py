@@ -344,8 +344,8 @@ def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Ten
     Examples:
         >>> import torch
         >>> from torchrl_lcbt import LCBT
-        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4)
-        >>> other = LCBT(low=[-2.0], high=[2.0], horizon=2, num_cells=4)
+        >>> lcbt = LCBT(low=[-1.0], high=[1.0], horizon=2, num_cells=4, cell_diameter=0.0)
+        >>> other = LCBT(low=[-2.0], high=[2.0], horizon=2, num_cells=4, cell_diameter=0.0)
         >>> check_lcbt_state(lcbt, other.state_dict())
         Traceback (most recent call last):
         ...
