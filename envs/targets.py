@@ -197,23 +197,47 @@ class VehicleTargetPolicy(nn.Module):
     def _forward_compiled(self, observation: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` on CPU float32/float64 states: the elementwise arithmetic compiled
         (:mod:`torchrl_lcbt.envs.kernels`), the norms, sums and square root the same torch calls
-        on the same values, so the same actions bit for bit (tested)."""
+        on the same values, so the same actions bit for bit (tested).
+
+        Only the greedy distance is needed for every row; the state's distance to the centre,
+        the dot products and the square root of the sphere crossing only for the rows whose
+        greedy point is near the ball, so in large batches they are computed on those rows
+        alone (torch reduces each row on its own: the same values whichever rows it is given).
+        """
         from torchrl_lcbt.envs import kernels
 
         rows = observation.reshape(-1, observation.shape[-1])
         parts = np.empty((3, *rows.shape), dtype=np.float64)  # offset, greedy offset, greedy move
         kernels.greedy(rows.numpy(), self.center, parts)
         stacked = torch.from_numpy(parts)
-        # Both norms in one call: (distance, greedy distance) per row.
-        distance, greedy_distance = torch.linalg.vector_norm(stacked[:2], dim=-1).numpy()
+        if rows.shape[0] < _GATHER_ROWS:
+            # Both norms in one call: (distance, greedy distance) per row.
+            distance, greedy_distance = torch.linalg.vector_norm(stacked[:2], dim=-1).numpy()
+            near = None
+        else:
+            greedy_distance = torch.linalg.vector_norm(stacked[1], dim=-1).numpy()
+            near = slice(None)
         if kernels.count_near(greedy_distance, self.radius):
+            if near is not None:
+                # The near rows alone (NaN counts as near: it takes torch's branches).
+                near = np.flatnonzero(~(greedy_distance >= self.radius))
+                stacked = torch.from_numpy(parts[:, near])
+                distance = torch.linalg.vector_norm(stacked[0], dim=-1).numpy()
             # (v . w, w . w) per row, w the greedy move; then the crossing's discriminant.
             half_b, move_sq = (stacked[0::2] * stacked[2]).sum(-1).numpy()
             square = np.empty_like(distance)
-            kernels.discriminant(greedy_distance, distance, move_sq, half_b, self.radius, square)
+            greedy_near = greedy_distance if near is None else greedy_distance[near]
+            kernels.discriminant(greedy_near, distance, move_sq, half_b, self.radius, square)
             root = torch.from_numpy(square).sqrt().numpy()
+            if near is not None:  # back to one entry per row (the far rows' are not read)
+                full = np.empty((4, rows.shape[0]), dtype=np.float64)
+                for index, values in enumerate((distance, move_sq, half_b, root)):
+                    full[index, near] = values
+                distance, move_sq, half_b, root = full
         else:  # every row takes the greedy move: the other inputs are not read
             half_b = move_sq = root = greedy_distance
+            if near is not None:
+                distance = greedy_distance
         out = np.empty(rows.shape, dtype=rows.numpy().dtype)
         kernels.action(
             parts,
@@ -227,6 +251,11 @@ class VehicleTargetPolicy(nn.Module):
             out,
         )
         return torch.from_numpy(out).reshape(observation.shape)
+
+
+# From this many states, the compiled path reduces over the near rows alone (a handful in a
+# batch): below it, the calls of the gather and the scatter cost more than they save.
+_GATHER_ROWS = 1024
 
 
 def _compiled_rows(observation: torch.Tensor) -> bool:

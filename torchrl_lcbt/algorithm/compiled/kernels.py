@@ -56,6 +56,9 @@ _STATE = (_d1, _c3, _d4, _c2, _c2, _c2, _d1)
 
 NEG_INF = -math.inf
 EMPTY = -1
+# Queries whose state is read ahead in one block (``_touch_lists``): their lines stay in the
+# core's caches until the block is walked.
+PREFETCH = 256
 # Depths for which nu1 * rho**D is tabulated up front (``sizes``; grown when a tree gets near).
 SIZE_TERMS = 256
 HEAD = (1 << 32) - 1  # the node field of a pair's list-head key (node ids stay below it)
@@ -123,6 +126,38 @@ def log_root(counters, num_cells, delta):
 
 
 @njit(**_OPTIONS)
+def _sort_small(values):
+    """Sorts ``values`` in place by insertion: a closure holds a few distinct node ids (a tree's
+    depth per visited node), where numba's general sort costs more than the walk around it."""
+    for position in range(1, values.shape[0]):
+        value = values[position]
+        before = position - 1
+        while before >= 0 and values[before] > value:
+            values[before + 1] = values[before]
+            before -= 1
+        values[before + 1] = value
+
+
+@njit(**_OPTIONS)
+def _touch_lists(steps, cells, start, stop, num_cells, table, slots, mean):
+    """Reads the hash-table rows, slots and means that walking queries ``start:stop`` will read.
+
+    Only a prefetch: the walks of a batch read state spread over megabytes (one cache miss per
+    table row, slot and mean), and a walk's reads depend on each other, so walking them cold
+    waits on each miss in turn. This loop's reads for different queries are independent and the
+    processor overlaps them; the walks that follow find the lines in cache. Returns a sum of what
+    it read, so that the reads are not optimised away.
+    """
+    total = 0.0
+    for query in range(start, stop):
+        slot = find(table, ((steps[query] * num_cells + cells[query]) << 32) | HEAD)
+        while slot >= 0:
+            total += mean[slot]
+            slot = slots[slot, NEXT]
+    return total
+
+
+@njit(**_OPTIONS)
 def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, table, slots, mean,
           scratch_int, scratch_float, stamp):  # fmt: skip
     """WorTraverse of one (step, cell): exact ``B`` over the visited closure, then the walk."""
@@ -155,7 +190,7 @@ def _walk(step, cell, root, horizon, num_cells, state_term, sizes, tree, meta, t
             node = parent[node]
         slot = slots[slot, NEXT]
     closure = order[:members]
-    closure.sort()  # in place: no allocation per walk
+    _sort_small(closure)
     # closure_upper: children (larger ids) before their parents; Python's min and max.
     for position in range(members - 1, -1, -1):
         node = closure[position]
@@ -214,7 +249,11 @@ def select(steps, cells, nodes, actions, horizon, num_cells, delta, state_term, 
     while capacity < 2 * queries:
         capacity *= 2
     memo = np.full((capacity if queries > 1 else 1, 2), EMPTY, dtype=np.int64)
+    warm = 0.0
     for query in range(queries):
+        if queries > 1 and query % PREFETCH == 0:
+            warm += _touch_lists(steps, cells, query, min(query + PREFETCH, queries), num_cells,
+                                 table, slots, mean)  # fmt: skip
         step, cell = steps[query], cells[query]
         pair = step * num_cells + cell
         node = find(memo, pair) if queries > 1 else -1
@@ -225,6 +264,9 @@ def select(steps, cells, nodes, actions, horizon, num_cells, delta, state_term, 
             if queries > 1:
                 store(memo, pair, node)
         nodes[query] = node
+    # Kept where nothing reads it (a walk's values are valid under its own stamp only), so that
+    # the prefetch's reads are not removed as dead code.
+    scratch_float[OWN_VALUE, 0] = warm
     if actions.shape[0] == queries:
         for query in range(queries):
             for axis in range(actions.shape[1]):

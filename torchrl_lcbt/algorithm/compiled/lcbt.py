@@ -133,8 +133,16 @@ class CompiledLCBT(LCBT):
             kernels.expand(step, 0, self._tree, self._boxes, self._meta)
         self._counters[kernels.NODES] = 3 * self.horizon
 
-    def _make_room(self) -> None:
-        """Room for at least one more episode (what ``apply_episodes`` checks), by doubling."""
+    def _make_room(self, episodes: int = 1) -> None:
+        """Room for at least one more episode (what ``apply_episodes`` checks).
+
+        Every array at least doubles (amortised O(1) per entry). The slots and the hash table,
+        which grow with every attacked step, take room for all ``episodes`` still to apply at
+        once (the worst case: a new slot and two table entries per step), so that a batch of
+        ended episodes grows them once rather than at every doubling it crosses. (Growing the
+        table fourfold, to rehash less, measured slower: the cost of growth is mostly the first
+        touch of the fresh memory, which a larger table only increases.)
+        """
         nodes = self._tree.shape[2]
         if int(self._meta[kernels.SIZE].max()) + 2 > nodes:
             capacity = 2 * nodes
@@ -145,17 +153,18 @@ class CompiledLCBT(LCBT):
             self._scratch(capacity)
         slots, used = self._slots.shape[0], int(self._counters[kernels.SLOTS])
         if used + self.horizon > slots:
-            capacity = max(2 * slots, used + self.horizon)
+            capacity = max(2 * slots, used + self.horizon * episodes)
             grown = np.zeros((capacity, 4), dtype=np.int64)
             grown[:used] = self._slots[:used]
             mean = np.zeros(capacity, dtype=np.float64)
             mean[:used] = self._mean[:used]
             self._slots, self._mean = grown, mean
         # At most two new table entries per step (a slot and its pair's list head); the table is
-        # kept at most half full, and doubled when it would not be.
-        entries = int(self._counters[kernels.ENTRIES]) + 2 * self.horizon
-        if 2 * entries > self._table.shape[0]:
-            capacity = max(2 * self._table.shape[0], 1 << (2 * entries).bit_length())
+        # kept at most half full.
+        entries = int(self._counters[kernels.ENTRIES])
+        if 2 * (entries + 2 * self.horizon) > self._table.shape[0]:
+            needed = 2 * (entries + 2 * self.horizon * episodes)
+            capacity = max(2 * self._table.shape[0], 1 << (needed - 1).bit_length())
             table = np.full((capacity, 2), kernels.EMPTY, dtype=np.int64)
             kernels.rehash(self._table, table)
             self._table = table
@@ -400,7 +409,7 @@ class CompiledLCBT(LCBT):
             )
             if position == episodes:
                 return
-            self._make_room()
+            self._make_room(episodes - position)
 
     # ------------------------------------------------------------------ persistence
     def _tree_state(self) -> dict[str, torch.Tensor]:
