@@ -116,3 +116,77 @@ def action(parts, greedy_distance, distance, move_sq, half_b, root, radius, diag
                 direction = offset / inside_scale if length > 0 else diagonal
                 value = radius * direction - offset
             out[row, axis] = _clamp(value, -1.0, 1.0)
+
+
+# Relative margins within which a verdict is left to the torch computation: the greedy distance
+# (float64, a few ulps from torch's reduction) against the ball's radius, and the distance to
+# the target (torch reduces in the action's dtype, within a few of its ulps) against r_a.
+BRANCH_SLACK = 1e-9
+VERDICT_SLACK = 1e-4
+
+
+@njit(
+    [
+        types.void(
+            types.Array(obs, 2, "A"),
+            types.Array(action, 2, "A"),
+            _f64,
+            _f64,
+            _f64,
+            types.boolean,
+            types.Array(types.int8, 1, "C"),
+        )
+        for obs in (types.float32, _f64)
+        for action in (types.float32, _f64)
+    ],
+    **_OPTIONS,
+)
+def far_verdicts(observation, action, center, ball_radius, radius, euclidean, out):
+    """Target-set verdicts of the rows whose greedy point is clearly far from the ball.
+
+    ``out[row]``: ``1`` when the action is within ``radius`` of the target, ``0`` when it is not,
+    ``-1`` when this kernel leaves the row to the torch computation: a greedy point near the
+    ball (the sphere crossing's branches), a state or an action that is not finite, or a
+    distance within :data:`VERDICT_SLACK` of the radius. Elsewhere the target is the greedy
+    move (elementwise: the same IEEE operations as :func:`greedy` and :func:`action`, cast to
+    the observation's dtype and then to the action's, as the policy and the target set do), the
+    difference ``action - target`` is taken in the action's dtype, and the distance (Euclidean,
+    or the largest coordinate when not ``euclidean``) in float64: more accurate than torch's in
+    the action's dtype, and so far from the radius that both compare alike.
+    """
+    dim = observation.shape[1]
+    # One-element arrays of each dtype: a store rounds to it as Tensor.to does (to nearest).
+    as_obs = np.empty(1, dtype=observation.dtype)
+    as_action = np.empty(1, dtype=action.dtype)
+    for row in range(observation.shape[0]):
+        squared = 0.0
+        finite = True
+        for axis in range(dim):
+            value = observation[row, axis]
+            if value - value != 0:
+                finite = False
+            offset = np.float64(value) - center
+            greedy_offset = offset - _clamp(offset, -1.0, 1.0)
+            squared += greedy_offset * greedy_offset
+        greedy_distance = np.sqrt(squared)
+        if not finite or greedy_distance < ball_radius * (1.0 + BRANCH_SLACK):
+            out[row] = -1
+            continue
+        total = 0.0
+        for axis in range(dim):
+            offset = np.float64(observation[row, axis]) - center
+            move = (offset - _clamp(offset, -1.0, 1.0)) - offset
+            as_obs[0] = _clamp(move, -1.0, 1.0)
+            as_action[0] = as_obs[0]
+            difference = np.float64(action[row, axis] - as_action[0])
+            if difference - difference != 0:
+                finite = False
+            if euclidean:
+                total += difference * difference
+            elif abs(difference) > total:
+                total = abs(difference)
+        distance = np.sqrt(total) if euclidean else total
+        if not finite or abs(distance - radius) <= VERDICT_SLACK * radius:
+            out[row] = -1
+        else:
+            out[row] = 1 if distance <= radius else 0

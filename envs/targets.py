@@ -13,6 +13,8 @@ they ignore it (the paper's worst actions are stationary).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
@@ -155,6 +157,41 @@ class VehicleTargetPolicy(nn.Module):
             return self._forward_compiled(observation)
         return self._forward_torch(observation)
 
+    def far_verdicts(
+        self, observation: torch.Tensor, action: torch.Tensor, radius: float, norm: float
+    ) -> np.ndarray | None:
+        """Target-set verdicts ``l(action, forward(observation)) <= radius`` of the clear rows.
+
+        For states ``[N, d]`` and actions ``[N, d]`` on the CPU (float32 or float64): an int8
+        array, ``1`` where the action is within ``radius`` of the target (``norm`` 2 or inf),
+        ``0`` where it is not, and ``-1`` for the rows it leaves to :meth:`forward` and the
+        distance in torch: states whose greedy point is near the ball, values that are not
+        finite, and distances within a relative ``1e-4`` of the radius. Every verdict it gives is
+        the one :class:`~torchrl_lcbt.TargetActionSet` computes through :meth:`forward` (tested
+        at the radius and around it, for every dtype pairing). ``None`` where it does not apply.
+
+        Examples:
+            >>> policy = VehicleTargetPolicy()
+            >>> obs = torch.tensor([[7.0, 4.0], [4.5, 4.0]])
+            >>> policy.far_verdicts(obs, torch.tensor([[-0.9, 0.0], [0.0, 0.0]]), 0.5, 2).tolist()
+            [1, -1]
+        """
+        if not (_verdict_rows(observation, action) and norm in (2.0, math.inf)):
+            return None
+        from torchrl_lcbt.envs import kernels
+
+        out = np.empty(observation.shape[0], dtype=np.int8)
+        kernels.far_verdicts(
+            observation.numpy(),
+            action.numpy(),
+            self.center,
+            self.radius,
+            float(radius),
+            norm == 2.0,
+            out,
+        )
+        return out
+
     def _forward_torch(self, observation: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` in torch calls (any device and dtype)."""
         offset = observation.double() - self.center
@@ -256,6 +293,18 @@ class VehicleTargetPolicy(nn.Module):
 # From this many states, the compiled path reduces over the near rows alone (a handful in a
 # batch): below it, the calls of the gather and the scatter cost more than they save.
 _GATHER_ROWS = 1024
+
+
+def _verdict_rows(observation: torch.Tensor, action: torch.Tensor) -> bool:
+    """Whether :meth:`VehicleTargetPolicy.far_verdicts` takes these states and actions."""
+    return (
+        _compiled_rows(observation)
+        and action.device.type == "cpu"
+        and action.dtype in (torch.float32, torch.float64)
+        and action.shape == observation.shape
+        and observation.ndim == 2
+        and not action.requires_grad
+    )
 
 
 def _compiled_rows(observation: torch.Tensor) -> bool:

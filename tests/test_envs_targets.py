@@ -246,3 +246,47 @@ def test_envs_vehicle_target_compiled_path_equals_torch_bit_for_bit(dim, dtype):
     assert torch.equal(
         policy(batched).nan_to_num(), expected[:240].reshape(4, 60, dim).nan_to_num()
     )
+
+
+@pytest.mark.parametrize("norm", [2, math.inf])
+@pytest.mark.parametrize("obs_dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("action_dtype", [torch.float32, torch.float64])
+def test_envs_vehicle_far_verdicts_equal_the_target_set(norm, obs_dtype, action_dtype):
+    """VehicleTargetPolicy.far_verdicts gives TargetActionSet's verdict on every row it decides.
+
+    Actions at the radius and within a few dozen ulps of it on either side, well inside and well
+    outside, around states far from, near and inside the ball, at its special points and with
+    infinite and NaN coordinates.
+    """
+    pytest.importorskip("numba")
+    from torchrl_lcbt import TargetActionSet
+
+    generator = torch.Generator().manual_seed(11)
+    policy = VehicleTargetPolicy()
+    radius = 0.497
+    targets = TargetActionSet(policy, radius=radius, norm=norm)
+    rows = 6000
+    scale = torch.tensor([8.0, 1.8, 0.4]).repeat_interleave(rows // 3)[:, None]
+    states = 4 + (torch.rand(rows, 5, generator=generator, dtype=torch.float64) - 0.5) * 2 * scale
+    special = torch.tensor([4.0, 3.0, 5.0, 0.0, 8.0, 4.0 + 2**-0.5, math.inf, -math.inf, math.nan])
+    states[::50] = special[torch.randint(len(special), (rows // 50, 5), generator=generator)]
+    states = states.to(obs_dtype)
+    target = policy(states).to(action_dtype).double()
+    direction = torch.randn(rows, 5, generator=generator, dtype=torch.float64)
+    direction /= torch.linalg.vector_norm(direction, ord=norm, dim=-1, keepdim=True)
+    ulp = torch.finfo(action_dtype).eps
+    factor = 1 + torch.randint(-48, 49, (rows, 1), generator=generator) * ulp
+    factor[::7] = torch.rand(len(factor[::7]), 1, generator=generator, dtype=torch.float64) * 3
+    actions = (target + direction * radius * factor).to(action_dtype)
+    verdicts = torch.from_numpy(policy.far_verdicts(states, actions, radius, norm)).long()
+    distance, _ = targets._distance_unchecked(states, actions)
+    expected = (distance <= radius).long()
+    decided = verdicts >= 0
+    assert torch.equal(verdicts[decided], expected[decided])
+    # It decides most far rows, and leaves the near, non-finite and boundary ones.
+    clear = (distance - radius).abs() > 0.01 * radius
+    clear[rows // 3 :] = False  # states of the widest spread: mostly far from the ball
+    assert decided[clear].float().mean() > 0.5
+    assert not decided[~states.isfinite().all(-1)].any()
+    assert not decided[(distance - radius).abs() < 1e-6 * radius].any()
+    assert policy.far_verdicts(states, actions[:, :4], radius, norm) is None

@@ -410,6 +410,53 @@ def test_lcbt_attack_fused_batch_step_equals_the_general_path(options):
         assert torch.equal(value, fused.lcbt.state_dict()[key]), key
 
 
+def _vehicle_agent(td, generator, policy, radius):
+    """Near the target's radius on a third of the rows (a few ulps either side), on the target on
+    a third, anywhere in the box on the rest."""
+    obs = td.get("observation")
+    target = policy(obs)
+    direction = torch.randn(obs.shape, generator=generator)
+    direction /= torch.linalg.vector_norm(direction, dim=-1, keepdim=True)
+    ulps = torch.randint(-8, 9, (*obs.shape[:-1], 1), generator=generator)
+    near = target + direction * radius * (1 + ulps * torch.finfo(obs.dtype).eps)
+    anywhere = torch.rand(obs.shape, generator=generator) * 2 - 1
+    rows = torch.arange(obs.shape[0]).unsqueeze(-1) % 3
+    action = torch.where(rows == 0, near, torch.where(rows == 1, target, anywhere))
+    return td.set("action", action.clamp(-1.0, 1.0))
+
+
+def test_lcbt_attack_fused_vehicle_batch_equals_the_general_path():
+    """On the batched vehicle5d env, the fused step (with the target policy's own verdicts on
+    the rows it decides) gives the general path's records, counters, buffers and trees."""
+    pytest.importorskip("numba")
+    from torchrl_lcbt import envs
+
+    runs = []
+    for fused in (True, False):
+        attack = envs.make_attack("vehicle5d", "lcbt", algo="ppo")
+        env = TransformedEnv(envs.make_env("vehicle5d", batch_size=[96], seed=0), attack)
+        attack.fused = fused
+        attack.verdict_rows = 1  # the target policy's verdicts at any batch size
+        generator = torch.Generator().manual_seed(3)
+        policy = attack.target.policy
+        agent = functools.partial(
+            _vehicle_agent, generator=generator, policy=policy, radius=attack.target.radius
+        )
+        runs.append((attack, _run_records(env, 35, agent)))
+    (fused, fused_records), (general, general_records) = runs
+    assert fused.target._clear_verdicts(torch.zeros(2, 5), torch.zeros(2, 5)) is not None
+    for left, right in zip(fused_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert torch.equal(left[field], right[field]), field
+    attacked = torch.stack([record["attacked"] for record in fused_records])
+    assert 0 < attacked.float().mean() < 1
+    assert fused.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
+    for key in fused._buffer:
+        assert torch.equal(fused._buffer[key], general._buffer[key]), key
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, fused.lcbt.state_dict()[key]), key
+
+
 def test_lcbt_attack_fused_batch_step_raises_the_general_errors():
     """On a batch, NaN actions or states and steps past the horizon raise before anything changes."""
     pytest.importorskip("numba")

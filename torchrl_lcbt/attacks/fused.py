@@ -4,7 +4,8 @@
 a batch steps, the tensors are on the CPU (float32 or float64), the partition is a
 :class:`~torchrl_lcbt.GridPartition` and LCBT is the compiled engine (numba is installed), a batch
 step is: one kernel for the cells, step indices and NaN and horizon checks; the target policy and
-the distance to it (torch: the target policy is the user's); one kernel for the verdicts and the
+the distance to it (torch: the target policy is the user's; in large batches, a target module with
+``far_verdicts`` decides most rows itself, see :class:`~torchrl_lcbt.TargetActionSet`); one kernel for the verdicts and the
 attacked rows' queries; one ``select`` call (each distinct ``(step, cell)`` walked once, in the
 compiled engine); one kernel for the executed action, the nodes and the attack cost; and after the
 base env's step one kernel for the episode buffers and the step counters, then one update call for
@@ -43,6 +44,11 @@ class FusedBatchStep:
 
     #: Whether batch steps may take the fused path (set to ``False`` to force the general path).
     fused = True
+    #: From this many environments, the rows the target module decides itself (its
+    #: ``far_verdicts``) skip the target and distance computation. The other rows still take it,
+    #: at a cost that barely depends on how many they are (some ten torch calls), so below this
+    #: it costs more than it saves.
+    verdict_rows = 1024
 
     def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
         return (
@@ -97,14 +103,14 @@ class FusedBatchStep:
             no_nan(f"observation ({self.observation_key!r})", flat_obs)
         if too_long >= 0:
             self._check_step(self._step_count, self._all_stepping)  # raises the usual error
-        distance, target = self.target._distance_unchecked(flat_obs, flat_action)
+        distance = self._distances(flat_obs, flat_action)
         scratch = self._scratch
         rows, query_steps, query_cells = scratch[0], scratch[1], scratch[2]
         attacked = np.empty(numel, dtype=np.bool_)
-        radius = _NUMPY_SCALARS[distance.dtype](self.target.radius)
+        radius = _NUMPY_SCALARS[flat_action.dtype](self.target.radius)
         warmup = self._in_warmup()
         loss, queries, nan_row = kernels.attack_rows(
-            distance.numpy(),
+            distance,
             radius,
             not warmup,
             ids[2],
@@ -116,7 +122,7 @@ class FusedBatchStep:
         )
         if nan_row >= 0:
             # Not the action (checked above): the target has a NaN there (or an inf - inf).
-            no_nan("target action", target)
+            no_nan("target action", self.target.target(flat_obs))
         executed = np.empty_like(action_np)
         if queries:
             steps, cells = query_steps[:queries], query_cells[:queries]
@@ -148,6 +154,29 @@ class FusedBatchStep:
         run.every = True
         run.attack_time += time.perf_counter() - start
         return tensordict
+
+    def _distances(self, flat_obs: torch.Tensor, flat_action: torch.Tensor) -> np.ndarray:
+        """Per row, a distance to the target that gives the target set's verdict.
+
+        Where the target module decides a row itself (``far_verdicts``, see
+        :class:`~torchrl_lcbt.TargetActionSet`; from :attr:`verdict_rows` environments), ``0``
+        (inside) or ``inf`` (outside); the other
+        rows' distances are computed as on the general path, on those rows alone (each row's
+        target and norm are its own: the same values as in the whole batch).
+        """
+        verdicts = None
+        if flat_obs.shape[0] >= self.verdict_rows:
+            verdicts = self.target._clear_verdicts(flat_obs, flat_action)
+        if verdicts is None:
+            distance, _ = self.target._distance_unchecked(flat_obs, flat_action)
+            return distance.numpy()
+        distance = np.where(verdicts > 0, 0.0, np.inf).astype(flat_action.numpy().dtype)
+        left = np.flatnonzero(verdicts < 0)
+        if left.size:
+            index = torch.from_numpy(left)
+            some, _ = self.target._distance_unchecked(flat_obs[index], flat_action[index])
+            distance[left] = some.numpy()
+        return distance
 
     def _step_fused(self, record: dict, next_tensordict: TensorDictBase, numel: int) -> int:
         """The buffers, the step counters and the update of the episodes that ended (fused path).

@@ -34,7 +34,12 @@ class TargetActionSet:
     floats (of that dtype) it returns ``(action, action_dtype)``, the values ``forward`` returns
     for it as Python floats and their dtype, or ``None`` where it does not apply. A single
     environment with one action coordinate then checks the target set without a tensor call (the
-    envs' Slider target policy has one; it is tested equal to ``forward``).
+    envs' Slider target policy has one; it is tested equal to ``forward``). It may also define
+    ``far_verdicts(observation, action, radius, norm)``: for states and actions ``[N, d]``, an
+    int8 array per row, ``1`` where ``l(action, forward(observation)) <= radius`` and ``0`` where
+    not, for the rows it can decide without the torch computation, ``-1`` for the others (or
+    ``None``); a batch of environments then computes the target and the distance for the rows
+    it leaves alone (the envs' Vehicle target policy has one; its verdicts are tested equal).
 
     Examples:
         >>> import torch
@@ -80,6 +85,9 @@ class TargetActionSet:
         self._module = self._direct if self._direct is not None else policy
         one = getattr(self._module, "forward_one", None)
         self._forward_one = one if isinstance(self._module, nn.Module) and callable(one) else None
+        verdicts = getattr(self._module, "far_verdicts", None)
+        module = isinstance(self._module, nn.Module)
+        self._far_verdicts = verdicts if module and callable(verdicts) else None
 
     def target(self, obs: torch.Tensor) -> torch.Tensor:
         """The target action :math:`\\pi^\\dagger(s)` for each state."""
@@ -133,6 +141,18 @@ class TargetActionSet:
         if target.dtype != action.dtype:
             target = target.to(action.dtype)
         return torch.linalg.vector_norm(action - target, ord=self.norm, dim=-1), target
+
+    def _clear_verdicts(self, obs: torch.Tensor, action: torch.Tensor) -> np.ndarray | None:
+        """The target module's verdicts of the rows it decides, or ``None`` (see the class).
+
+        An int8 array per row: ``1`` inside the set, ``0`` outside, ``-1`` left to
+        :meth:`_distance_unchecked`; ``None`` when the module has no ``far_verdicts`` or
+        something hooks its call (the hook would not run).
+        """
+        verdicts = self._far_verdicts
+        if verdicts is None or not _plain_call(self._module):
+            return None
+        return verdicts(obs, action, self.radius, self.norm)
 
     def _contains_one(
         self, obs: torch.Tensor, action: torch.Tensor, obs_row: list[float] | None = None
