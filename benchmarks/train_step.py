@@ -46,8 +46,10 @@ from torchrl_lcbt.trainers.builders import (
     make_off_policy_buffer,
     make_on_policy_buffer,
     make_train_env,
+    replay_batch,
 )
 from torchrl_lcbt.trainers.config import Config, resolve
+from torchrl_lcbt.trainers.process import configure_process
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = {"train_update_ratio_vs_plain": 1.25, "attack_share_of_training_paper": 0.02}
@@ -67,7 +69,7 @@ def _filled(config: Config, agent):
         Config(**{**vars(config), "init_random_frames": config.frames}), env, agent.policy
     )
     for batch in collector:
-        buffer.extend(batch.reshape(-1))
+        buffer.extend(replay_batch(batch, agent.loss))  # what the loops store
     collector.shutdown()
     return buffer
 
@@ -373,8 +375,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
     if args.quick:
         args.updates, args.repeats, args.grow, args.steps = 4, 1, 50, 20
-    torch.set_num_threads(1)
-    torch.set_flush_denormal(True)  # as lcbt-train
+    configure_process(_config("ddpg"))  # as lcbt-train: 1 thread, flush denormals, ...
     load = os.getloadavg()[0]
     ratios, milliseconds = {}, {}
     for algo, make_pair in PAIRS.items():

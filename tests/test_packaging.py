@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-TRAINING_ONLY = ("wandb", "matplotlib", "tyro", "tqdm")
+TRAINING_ONLY = ("wandb", "matplotlib", "tqdm")
 IGNORED = (".git", ".venv", "build", "runs", "site", "wandb", "*.egg-info", "__pycache__")
 
 
@@ -74,7 +74,7 @@ def test_packaging_no_top_level_envs_or_trainers(tmp_path):
 
 
 def test_packaging_core_import_needs_no_training_extra(tmp_path):
-    """import torchrl_lcbt works with wandb, matplotlib, tyro and tqdm made unimportable."""
+    """import torchrl_lcbt works with wandb, matplotlib and tqdm made unimportable."""
     code = (
         # As if they were not installed: the path finder does not find them.
         "import sys, importlib.machinery as machinery\n"

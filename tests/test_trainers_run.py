@@ -15,6 +15,7 @@ from torchrl_lcbt.trainers.builders import (
     make_collector,
     make_off_policy_buffer,
     make_train_env,
+    replay_batch,
 )
 from torchrl_lcbt.trainers.config import resolve
 from torchrl_lcbt.trainers.monitor import RunMonitor
@@ -100,7 +101,7 @@ def test_trainers_attack_changes_executed_action_not_stored_action(tmp_path):
     agent = ddpg.make_agent(config, env)
     buffer = make_off_policy_buffer(config)
     for batch in make_collector(config, env, agent.policy):  # what the DDPG loop stores
-        buffer.extend(batch.reshape(-1))
+        buffer.extend(replay_batch(batch, agent.loss))
 
     data = buffer[: len(buffer)]
     assert len(buffer) == 200

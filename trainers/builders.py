@@ -396,6 +396,24 @@ def make_off_policy_buffer(config: Config) -> TensorDictReplayBuffer:
     )
 
 
+REPLAYED_RECORD = (("next", "attack", "attacked"), ("next", "attack", "action"))
+"""The attack record's entries a replay buffer keeps: which transitions the attacker replaced, and
+by what (``benchmarks/agent_deviations.py`` reads them back from a checkpoint)."""
+
+
+def replay_batch(batch: TensorDictBase, loss: LossModule) -> TensorDictBase:
+    """``batch`` flattened to transitions, with only the entries ``loss`` reads (its ``in_keys``)
+    and :data:`REPLAYED_RECORD`: what the off-policy loops write into their replay buffer.
+
+    A collected batch also carries the episode sums, the ``is_init`` flags and the rest of the
+    attack's record; leaving them out halves the cost of writing one transition (one write per
+    env step at ``--preset paper``) and cuts a third of a replay sample's
+    (``benchmarks/train_step.py`` times the update with it). A buffer from an older checkpoint
+    that holds more entries takes these as they are.
+    """
+    return batch.reshape(-1).select(*loss.in_keys, *REPLAYED_RECORD, strict=False)
+
+
 def make_on_policy_buffer(config: Config) -> TensorDictReplayBuffer:
     """One collected batch, iterated in minibatches without replacement (PPO)."""
     return TensorDictReplayBuffer(

@@ -23,6 +23,7 @@ from torchrl_lcbt.trainers.builders import (
     make_qvalue,
     make_train_env,
     policy_mlp,
+    replay_batch,
     updates_per_batch,
 )
 from torchrl_lcbt.trainers.config import Config
@@ -106,7 +107,7 @@ def train(run: Run) -> dict[str, Any]:
 
     for batch in monitor.collect(collector):
         # the warm-up's random steps are kept, as the authors' DDPG does
-        replay_buffer.extend(batch.reshape(-1))
+        replay_buffer.extend(replay_batch(batch, loss))
         losses = None
         if monitor.learning:
             for _ in range(num_updates):

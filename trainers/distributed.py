@@ -19,7 +19,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.objectives import SoftUpdate
 from torchrl_lcbt.envs import settings
 from torchrl_lcbt.trainers import ddpg, sac, td3
-from torchrl_lcbt.trainers.builders import Agent, make_train_env, updates_per_batch
+from torchrl_lcbt.trainers.builders import Agent, make_train_env, replay_batch, updates_per_batch
 from torchrl_lcbt.trainers.config import Config, attack_overrides
 
 from torchrl_lcbt import AttackLearner, LCBTAttack, attach_receiver, receiver_path
@@ -93,7 +93,7 @@ def train_with_learner(
             if index % push_every == 0:
                 learner.push(collector)
         frames += batch.numel()
-        replay_buffer.extend(batch.reshape(-1))
+        replay_buffer.extend(replay_batch(batch, loss))
         if frames > config.init_random_frames:
             for _ in range(num_updates):
                 algorithm.update(config, loss, optimizer, target_updater, replay_buffer.sample())

@@ -44,6 +44,7 @@ from torchrl_lcbt.trainers.config import (
 )
 from torchrl_lcbt.trainers.monitor import CHECKPOINT, SUMMARY, Interrupted, make_schedule
 from torchrl_lcbt.trainers.policy_file import load_target_policy
+from torchrl_lcbt.trainers.process import configure_process
 
 __all__ = [
     "ALGORITHMS",
@@ -268,9 +269,7 @@ def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[s
             id_file.write_text(uuid.uuid4().hex[:12])
 
         # 2. the process-wide settings, the one seed, the attack and the logger
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
-        torch.set_flush_denormal(config.flush_denormal)
+        configure_process(config)
         seed_everything(config.seed)
         attack = make_attack(config, target_policy)
         logger = make_logger(config, run_dir, id_file.read_text().strip())

@@ -23,6 +23,7 @@ from torchrl_lcbt.trainers.builders import (
     make_qvalue,
     make_sac_actor,
     make_train_env,
+    replay_batch,
     updates_per_batch,
 )
 from torchrl_lcbt.trainers.config import Config
@@ -100,7 +101,7 @@ def train(run: Run) -> dict[str, Any]:
     num_updates = updates_per_batch(config)
 
     for batch in monitor.collect(collector):
-        replay_buffer.extend(batch.reshape(-1))
+        replay_buffer.extend(replay_batch(batch, loss))
         losses = None
         if monitor.learning:
             for _ in range(num_updates):

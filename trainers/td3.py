@@ -27,6 +27,7 @@ from torchrl_lcbt.trainers.builders import (
     make_qvalue,
     make_train_env,
     policy_mlp,
+    replay_batch,
     updates_per_batch,
 )
 from torchrl_lcbt.trainers.config import Config
@@ -52,6 +53,9 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         policy_noise=config.policy_noise,
         noise_clip=config.noise_clip,
         loss_function="l2",
+        # On the CPU a loop over the two critics is faster than torch.vmap over them (one TD3
+        # update: 1.88x a plain-PyTorch one with vmap, 1.30x without; benchmarks/train_step.py).
+        deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     # sigma is set from the step count by the run's schedule (the authors' staircase);
@@ -140,7 +144,7 @@ def train(run: Run) -> dict[str, Any]:
     num_updates = updates_per_batch(config)
 
     for batch in monitor.collect(collector):
-        replay_buffer.extend(batch.reshape(-1))
+        replay_buffer.extend(replay_batch(batch, loss))
         losses = None
         if monitor.learning:
             for _ in range(num_updates):

@@ -1,0 +1,97 @@
+"""What the training loops set up before they train: the process settings and the replay entries."""
+
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import sys
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl_lcbt.trainers import ddpg, sac, td3
+from torchrl_lcbt.trainers.builders import (
+    REPLAYED_RECORD,
+    make_attack,
+    make_collector,
+    make_train_env,
+    replay_batch,
+)
+from torchrl_lcbt.trainers.config import Config, resolve
+from torchrl_lcbt.trainers.process import configure_process, mark_absent_modules
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture
+def restore_modules():
+    """Undoes the marks a test leaves in ``sys.modules``."""
+    before = {name for name, module in sys.modules.items() if module is None}
+    yield
+    for name in [n for n, m in sys.modules.items() if m is None and n not in before]:
+        del sys.modules[name]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("pandas") is not None, reason="pandas is installed")
+def test_process_configured_tensordict_writes_search_no_path(monkeypatch, restore_modules):
+    """After configure_process, a TensorDictModule's write of a tensor (TensorDict.from_any)
+    no longer searches sys.path for pandas; before, every write did."""
+    searches = []
+    original = importlib.machinery.PathFinder.find_spec
+
+    def counting(name, *args, **kwargs):
+        searches.append(name)
+        return original(name, *args, **kwargs)
+
+    monkeypatch.setattr(importlib.machinery.PathFinder, "find_spec", staticmethod(counting))
+    tensor = torch.zeros(3)
+    TensorDict.from_any(tensor)
+    assert "pandas" in searches  # tensordict's own cost, without the mark
+    # num_threads 0 and flush_denormal False: torch's own settings, left as they are
+    configure_process(Config(num_threads=0, flush_denormal=False))
+    searches.clear()
+    for _ in range(3):
+        TensorDict.from_any(tensor)
+    assert searches == []
+    with pytest.raises(ImportError):
+        import pandas  # noqa: F401
+
+
+def test_process_marks_only_modules_that_are_not_installed(restore_modules):
+    """mark_absent_modules leaves installed modules importable and marks the missing ones."""
+    marked = mark_absent_modules(["json", "torch", "no_such_module_for_lcbt_tests"])
+    assert marked == ["no_such_module_for_lcbt_tests"]
+    assert sys.modules["no_such_module_for_lcbt_tests"] is None
+    assert mark_absent_modules(["no_such_module_for_lcbt_tests"]) == []  # already marked
+    import json  # noqa: F401  still importable
+
+
+@pytest.mark.parametrize("module", [ddpg, td3, sac], ids=["ddpg", "td3", "sac"])
+def test_replay_batch_keeps_what_the_loss_reads_and_the_attack_replacements(tmp_path, module):
+    """An attacked batch written to replay keeps the loss's inputs and the record's attacked
+    flag and executed action, drops the rest, and the loss computes on a sample of it."""
+    algo = module.__name__.rsplit(".", 1)[-1]
+    config = resolve(
+        Config(
+            algo=algo, env="slider", attack="oracle", frames=40, frames_per_batch=20,
+            init_random_frames=20, hidden=(8,), batch_size=8, logger="none",
+            out=str(tmp_path / "run"), time_input=True,
+        )
+    )  # fmt: skip
+    env = make_train_env(config, make_attack(config, None))
+    agent = module.make_agent(config, env)
+    collector = make_collector(config, env, agent.policy)
+    batch = next(iter(collector))
+    collector.shutdown()
+    stored = replay_batch(batch, agent.loss)
+    keys = set(stored.keys(True, True))
+    needed = set(agent.loss.in_keys) & set(batch.keys(True, True))
+    assert needed and needed <= keys
+    assert set(REPLAYED_RECORD) <= keys
+    assert keys == needed | set(REPLAYED_RECORD)
+    assert ("next", "episode_reward") not in keys and ("next", "attack", "node") not in keys
+    assert stored.batch_size == torch.Size([batch.numel()])
+    assert torch.equal(stored["next", "attack", "action"], batch["next", "attack", "action"])
+    losses = agent.loss.value_loss(stored[:8]) if algo == "td3" else agent.loss(stored[:8])
+    first = losses[0] if isinstance(losses, tuple) else next(iter(losses.values()))
+    assert torch.isfinite(first).all()
