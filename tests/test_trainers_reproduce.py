@@ -14,6 +14,7 @@ from torchrl_lcbt.trainers.grids import (
 )
 from torchrl_lcbt.trainers.reproduce import main
 from torchrl_lcbt.trainers.results_page import render_overview, render_variants
+from torchrl_lcbt.trainers.runner import command, run_one
 from torchrl_lcbt.trainers.targets import TARGETS
 
 RUNS = Path(__file__).resolve().parents[1] / "docs" / "results" / "runs"
@@ -263,3 +264,23 @@ def test_trainers_reproduce_faster_setting_options_parse_as_lcbt_train_arguments
             argv = ["--algo", spec.algo, "--env", spec.env, "--attack", spec.attack]
             config = parse(argv + ["--frames", str(spec.frames), *spec.options])
             assert (config.algo, config.env, config.frames) == (spec.algo, spec.env, spec.frames)
+
+
+@pytest.mark.slow
+def test_trainers_reproduce_continues_a_run_stopped_before_its_first_checkpoint(tmp_path):
+    """A run folder left by a run killed before its first checkpoint (config.json and log rows,
+    no checkpoint) is trained from the start by the next lcbt-reproduce, not refused."""
+    spec = GRIDS["quick"]()[0]
+    out, results = tmp_path / "runs", tmp_path / "results"
+    run_dir = out / spec.name
+    assert "--out" in command(spec, run_dir, 200)
+    run_one(spec, out, results, frames=200)
+    # what a kill before the first checkpoint leaves: the config and the logger's early rows
+    for name in ("checkpoint.pt", "summary.json"):
+        (run_dir / name).unlink()
+    cost = run_dir / "csv" / "scalars" / "attack" / "cost.csv"
+    cost.write_text("100,12345.0\n")
+    assert command(spec, run_dir, 200)[-2:] == ["--resume", str(run_dir)]
+    result = run_one(spec, out, results, frames=200)
+    assert result["frames"] == 200 and (run_dir / "checkpoint.pt").is_file()
+    assert "12345" not in cost.read_text()

@@ -264,6 +264,9 @@ def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[s
             frames = _checkpoint_frames(run_dir)  # a corrupt checkpoint fails here, one line
         else:
             save_config(config, run_dir / "config.json")
+            if config.resume is not None and config.logger == "csv":
+                # --resume of a run stopped before its first checkpoint: it starts again
+                _truncate_csv_logger(run_dir, 0)
         id_file = run_dir / "wandb_run_id"
         if not id_file.is_file():
             id_file.write_text(uuid.uuid4().hex[:12])

@@ -48,7 +48,7 @@ CURVE_KEYS = (
 
 
 def command(spec: RunSpec, run_dir: Path, frames: int | None) -> list[str]:
-    """The ``lcbt-train`` command of ``spec`` (resuming ``run_dir`` if it holds a checkpoint).
+    """The ``lcbt-train`` command of ``spec`` (``--resume run_dir`` if it holds a run).
 
     ``frames`` shortens the run (tests, smoke runs) and then evaluates at its end only.
     """
@@ -83,7 +83,9 @@ def command(spec: RunSpec, run_dir: Path, frames: int | None) -> list[str]:
             "--init-random-frames",
             str(min(100, frames // 2)),
         ]
-    resume = (run_dir / "config.json").exists() and any(run_dir.glob("checkpoint*"))
+    # a folder holding a run is resumed, from its checkpoint or (stopped before its first
+    # checkpoint) from the start: lcbt-train refuses --out on it
+    resume = (run_dir / "config.json").exists()
     args += ["--resume", str(run_dir)] if resume else ["--out", str(run_dir)]
     return [
         sys.executable,
