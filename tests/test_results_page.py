@@ -104,3 +104,37 @@ def test_results_page_shows_every_figure_the_runs_give(runs, tmp_path):
     pages = [PAGE, *(RESULTS.glob("*.md"))]
     shown = {name for page in pages for name in re.findall(r"img/([^)]+\.png)\)", page.read_text())}
     assert names <= shown, f"figures not shown on any results page: {sorted(names - shown)}"
+
+
+def test_results_nodes_panel_draws_seeds_whose_episode_counts_differ(tmp_path, monkeypatch):
+    """The LCBT tree-node panel shows the seeds' mean even when their episode counts never
+    coincide (it was drawn against episodes, and came out empty)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from torchrl_lcbt.trainers import results_figures
+
+    figures = []
+    monkeypatch.setattr(plt, "close", figures.append)  # keep them to look at
+    frames = [100.0 * k for k in range(1, 6)]
+    runs = [
+        {
+            "env": "slider", "algo": "ddpg", "attack": "lcbt", "variant": "", "seed": seed,
+            "frames": 500, "target_reward": 1.0,
+            "curves": {
+                "frames": frames,
+                "train/episode_reward": [0.0] * 5,
+                "attack/cost": [10.0 * k for k in range(5)],
+                "attack/tree_nodes": [3.0 + k + seed for k in range(5)],
+                "attack/episodes": [7.0 * k + seed for k in range(5)],
+            },
+        }
+        for seed in (0, 1)
+    ]  # fmt: skip
+    written = results_figures._group_panels(plt, runs, tmp_path)
+    assert [p.name.rsplit("-", 1)[-1] for p in written] == ["reward.png", "cost.png", "nodes.png"]
+    nodes = figures[-1].axes[0]
+    (line,) = nodes.get_lines()
+    assert list(line.get_xdata()) == frames
+    assert list(line.get_ydata()) == [3.5 + k for k in range(5)]

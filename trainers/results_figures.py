@@ -114,10 +114,9 @@ def _group_panels(plt, members: list[dict], img: Path) -> list[Path]:
         plt.close(fig)
     if "lcbt" in by_attack:
         fig, ax = plt.subplots(figsize=_SIZE)
-        _shaded(
-            ax, by_attack["lcbt"], "attack/episodes", "attack/tree_nodes", _COLORS["lcbt"], "lcbt"
-        )
-        ax.set(title=f"{env} / {algo}: LCBT tree nodes (all H trees)", xlabel="episodes")
+        # against steps, which every seed logs at the same points (episode counts differ)
+        _shaded(ax, by_attack["lcbt"], "frames", "attack/tree_nodes", _COLORS["lcbt"], "lcbt")
+        ax.set(title=f"{env} / {algo}: LCBT tree nodes (all H trees)", xlabel="steps")
         ax.ticklabel_format(axis="both", style="sci", scilimits=(0, 3))
         _legend(ax, loc="upper left")
         written.append(_save(fig, img / figure_name(env, algo, variant, "nodes")))
