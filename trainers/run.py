@@ -44,6 +44,7 @@ from torchrl_lcbt.trainers.config import (
 )
 from torchrl_lcbt.trainers.monitor import CHECKPOINT, SUMMARY, Interrupted, make_schedule
 from torchrl_lcbt.trainers.policy_file import load_target_policy
+from torchrl_lcbt.trainers.process import configure_process
 
 __all__ = [
     "ALGORITHMS",
@@ -263,14 +264,15 @@ def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[s
             frames = _checkpoint_frames(run_dir)  # a corrupt checkpoint fails here, one line
         else:
             save_config(config, run_dir / "config.json")
+            if config.resume is not None and config.logger == "csv":
+                # --resume of a run stopped before its first checkpoint: it starts again
+                _truncate_csv_logger(run_dir, 0)
         id_file = run_dir / "wandb_run_id"
         if not id_file.is_file():
             id_file.write_text(uuid.uuid4().hex[:12])
 
         # 2. the process-wide settings, the one seed, the attack and the logger
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
-        torch.set_flush_denormal(config.flush_denormal)
+        configure_process(config)
         seed_everything(config.seed)
         attack = make_attack(config, target_policy)
         logger = make_logger(config, run_dir, id_file.read_text().strip())
