@@ -526,13 +526,26 @@ def headline(results: dict) -> dict:
     return summary
 
 
+def headline_keys(results: dict) -> list[str]:
+    """The keys :func:`headline` writes for these results (none where a section is missing)."""
+    try:
+        return list(headline(results))
+    except (KeyError, IndexError, TypeError):
+        return []
+
+
 def write_docs(results: dict, summary: dict) -> None:
     from report import write_report  # benchmarks/report.py: plots and the Markdown page
 
     (ROOT / "docs").mkdir(exist_ok=True)
-    (ROOT / "docs" / "performance.json").write_text(
-        json.dumps({**summary, "details": results}, indent=2) + "\n"
-    )
+    path = ROOT / "docs" / "performance.json"
+    # Keys other benchmarks write into the same file (benchmarks/train_step.py's) are kept.
+    others = {}
+    if path.is_file():
+        written = json.loads(path.read_text())
+        ours = set(headline_keys(written.get("details", {}))) | {"details"}
+        others = {key: value for key, value in written.items() if key not in ours}
+    path.write_text(json.dumps({**others, **summary, "details": results}, indent=2) + "\n")
     write_report(results, summary, ROOT / "docs")
     log("wrote docs/performance.json, docs/performance.md and docs/img/performance/*.png")
 

@@ -259,10 +259,28 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
             f"(`summary.json`, `attack_time_fraction`), {run['tree_nodes']} tree nodes at the end.",
             "",
         ]
+    page = docs / "performance.md"
+    lines.extend(_kept_sections(page.read_text() if page.exists() else ""))
     limits = Path(__file__).with_name("performance_limits.md")
     if limits.exists():  # the hand-written analysis of the missed targets
         lines.append(limits.read_text())
-    (docs / "performance.md").write_text("\n".join(lines) + "\n")
+    page.write_text("\n".join(lines) + "\n")
+
+
+# Sections of the page that other benchmarks' figures fill in by hand (benchmarks/train_step.py
+# writes its keys into performance.json, not the page): carried over when the page is rewritten.
+KEPT_SECTIONS = ("## Training loops",)
+
+
+def _kept_sections(page: str) -> list[str]:
+    """The :data:`KEPT_SECTIONS` of ``page``, each from its heading to the next ``## ``."""
+    kept, keeping = [], False
+    for line in page.splitlines():
+        if line.startswith("## "):
+            keeping = line.startswith(KEPT_SECTIONS)
+        if keeping:
+            kept.append(line)
+    return kept
 
 
 if __name__ == "__main__":
