@@ -32,6 +32,7 @@ from torchrl_lcbt import LCBTAttack, envs
 from torchrl_lcbt.algorithm.compiled.lcbt import CompiledLCBT
 from torchrl_lcbt.attacks import kernels as attack_kernels
 from torchrl_lcbt.attacks import record as record_module
+from torchrl_lcbt.attacks.fused import FusedBatchStep
 from torchrl_lcbt.attacks.target import TargetActionSet
 
 
@@ -77,15 +78,17 @@ TIMED = [
     (LCBTAttack, "_inv_call", "the attack before the base env's step (CPU)"),
     (LCBTAttack, "_step", "the attack after the base env's step (CPU)"),
     (attack_kernels, "screen", "cells, step indices, NaN and horizon checks (kernel)"),
-    (VehicleTargetPolicy, "forward", "target policy (Env 3's analytic policy)"),
-    (TargetActionSet, "_distance_unchecked", "target policy + distance to it"),
+    (FusedBatchStep, "_distances", "target set in all (verdicts, policy, distance)"),
+    (VehicleTargetPolicy, "far_verdicts", "  the policy's own verdicts (kernel, from 1024 envs)"),
+    (TargetActionSet, "_distance_unchecked", "  target policy + distance (the rows left)"),
+    (VehicleTargetPolicy, "forward", "    target policy (Env 3's analytic policy)"),
     (attack_kernels, "attack_rows", "verdicts and attacked queries (kernel)"),
     (CompiledLCBT, "_select_arrays", "LCBT select (kernel: one walk per distinct pair)"),
     (attack_kernels, "execute", "executed action, nodes, attack cost (kernel)"),
     (attack_kernels, "advance", "episode buffers and step counters (kernel)"),
     (CompiledLCBT, "_update_rows", "LCBT update of the ended episodes (kernel + growth)"),
     (CompiledLCBT, "_make_room", "  of which: array growth (doubling)"),
-    (target_kernels, "greedy", "  target policy: greedy kernel"),
+    (target_kernels, "greedy", "      of which the greedy kernel"),
 ]
 
 
