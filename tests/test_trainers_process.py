@@ -36,6 +36,8 @@ def restore_modules():
 def test_process_configured_tensordict_writes_search_no_path(monkeypatch, restore_modules):
     """After configure_process, a TensorDictModule's write of a tensor (TensorDict.from_any)
     no longer searches sys.path for pandas; before, every write did."""
+    # an earlier test's lcbt-train run in this process may have marked pandas already
+    monkeypatch.delitem(sys.modules, "pandas", raising=False)
     searches = []
     original = importlib.machinery.PathFinder.find_spec
 
