@@ -24,8 +24,9 @@ def mark_absent_modules(names: Iterable[str] = OPTIONAL_MODULES) -> list[str]:
 
     tensordict 0.14's ``TensorDict.from_any`` calls ``importlib.util.find_spec("pandas")`` for
     every tensor a ``TensorDictModule`` writes, so at every module call of the policy and of the
-    loss. Without pandas installed each call searches ``sys.path`` on disk: about 45 us, some 9 %
-    of a TD3 update on 400-300 networks (``benchmarks/train_step.py``). With the module marked
+    loss. Without pandas installed each call searches ``sys.path`` on disk: ``from_any`` of a
+    tensor took 75 us here, 9 us with pandas marked; a TD3 update makes about six such writes,
+    a collector step a few more. With the module marked
     absent, ``find_spec`` answers from ``sys.modules`` at once, and ``import`` still raises
     ``ImportError`` (``ModuleNotFoundError``) as it would have. Installed modules are left alone.
 

@@ -53,8 +53,9 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         policy_noise=config.policy_noise,
         noise_clip=config.noise_clip,
         loss_function="l2",
-        # On the CPU a loop over the two critics is faster than torch.vmap over them (one TD3
-        # update: 1.88x a plain-PyTorch one with vmap, 1.30x without; benchmarks/train_step.py).
+        # On the CPU a loop over the two critics is a little faster than torch.vmap over them
+        # (one TD3 update, CPU time, both in one process: 1.75x a plain-PyTorch update with vmap,
+        # 1.65x without; the pairs of benchmarks/train_step.py).
         deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
