@@ -51,7 +51,7 @@ def test_learner_one_process_equals_replay_and_decides_with_the_newest_state():
     """With one collector, every batch is decided by the trees holding all earlier batches."""
     learner = make_learner()
     batches = [batch.clone() for batch in learner.collect(one_process_collector)]
-    expected, applied = replay(batches, check_decisions=True)
+    expected, applied = replay(batches, check_decisions=True)[:2]
     assert same_state(learner.attack.lcbt, expected)
     assert learner.updater.episodes_applied == applied == done_count(batches)
     stats = learner.stats()

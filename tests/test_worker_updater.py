@@ -11,6 +11,7 @@ from multiworker import (
     replay,
     same_state,
 )
+from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from torchrl_lcbt import LCBTUpdater, WorkerUpdater
@@ -39,7 +40,7 @@ def test_worker_updater_interleaved_workers_equal_replay():
     updater = WorkerUpdater(make_attack())
     for batch in batches:
         updater(batch)
-    expected, applied = replay(batches)
+    expected, applied = replay(batches)[:2]
     assert same_state(updater.attack.lcbt, expected)
     assert updater.episodes_applied == applied == done_count(batches)
     assert updater.dropped_steps == 0 and set(updater.episodes_by_worker) == {0, 1}
@@ -52,7 +53,7 @@ def test_worker_updater_row_keyed_updater_would_mix_workers():
     row_keyed = LCBTUpdater(core)
     for batch in batches:
         row_keyed(batch)
-    expected, _ = replay(batches)
+    expected, _ = replay(batches)[:2]
     assert row_keyed.dropped_steps > 0 or not same_state(core.lcbt, expected)
 
 
@@ -126,3 +127,68 @@ def test_worker_updater_rejects_data_without_worker_ids():
     with pytest.raises(ValueError, match="several workers"):
         updater(mixed)
     assert updater.episodes_applied == 0
+
+
+def _records(steps, done, traj, worker=0):
+    """One env's batch as the collector delivers it: the attack record, rewards, dones, ids."""
+    n = len(steps)
+    record = TensorDict(
+        attacked=torch.ones(n, dtype=torch.bool),
+        node=torch.ones(n, dtype=torch.long),
+        cell=torch.zeros(n, dtype=torch.long),
+        step=torch.tensor(steps),
+        worker=torch.full((n,), worker),
+        batch_size=[n],
+    )
+    return TensorDict(
+        next=TensorDict(
+            attack=record,
+            reward=torch.arange(n, dtype=torch.float32).unsqueeze(-1),
+            done=torch.tensor(done).unsqueeze(-1),
+            batch_size=[n],
+        ),
+        collector=TensorDict(traj_ids=torch.tensor(traj), batch_size=[n]),
+        batch_size=[n],
+    )
+
+
+# One env, 5 steps a batch, episodes of 3, 3, 2, 4 and 3 steps (trajectories 0 to 4). The batch in
+# the middle is lost: the steps around it read 0, 1 | 2, 3, a run of step indices that looks like
+# one episode but joins the start of trajectory 1 to the end of trajectory 3.
+BEFORE = _records([0, 1, 2, 0, 1], [False, False, True, False, False], [0, 0, 0, 1, 1])
+LOST = _records([2, 0, 1, 0, 1], [True, False, True, False, False], [1, 2, 2, 3, 3])
+AFTER = _records([2, 3, 0, 1, 2], [False, True, False, False, True], [3, 3, 4, 4, 4])
+
+
+def test_worker_updater_lost_batch_never_joins_two_episodes():
+    """Steps around a lost batch whose step indices happen to continue are not one episode."""
+    updater = WorkerUpdater(make_attack())
+    updater(BEFORE)
+    updater(AFTER)
+    # Trajectories 0 and 4 are whole; 1 lost its end and 3 its start: their 2 + 2 steps are dropped.
+    assert updater.episodes_applied == 2 and updater.dropped_steps == 4
+    reference = make_attack().lcbt
+    for batch, first, last in ((BEFORE, 0, 3), (AFTER, 2, 5)):
+        steps = batch[first:last]
+        reference.update_episode(
+            steps["next", "attack", "cell"],
+            steps["next", "attack", "node"],
+            steps["next", "reward"].squeeze(-1).double(),
+            steps["next", "attack", "attacked"],
+        )
+    assert same_state(updater.attack.lcbt, reference)
+    # Delivered whole, the same three batches apply every episode and drop nothing.
+    whole = WorkerUpdater(make_attack())
+    for batch in (BEFORE, LOST, AFTER):
+        whole(batch)
+    assert whole.episodes_applied == 5 and whole.dropped_steps == 0
+
+
+def test_worker_updater_state_dict_keeps_the_trajectory_check():
+    """Saved between the batches around a lost one and restored, the updater still drops them."""
+    first = WorkerUpdater(make_attack())
+    first(BEFORE)
+    restored = WorkerUpdater(make_attack())
+    restored.load_state_dict(first.state_dict())
+    restored(AFTER)
+    assert restored.episodes_applied == 2 and restored.dropped_steps == 4

@@ -148,9 +148,18 @@ class AttackLearner:
     def update(self, batch: TensorDictBase) -> int:
         """Applies the episodes that end in ``batch``; returns how many were applied."""
         k_before = self.attack.lcbt.episodes
-        before = self.updater.episodes_applied
+        before, dropped = self.updater.episodes_applied, self.updater.dropped_steps
         self.updater(batch)
         self._count(batch, k_before)
+        if self.updater.dropped_steps > dropped:
+            warnings.warn(
+                f"AttackLearner dropped {self.updater.dropped_steps - dropped} collected steps "
+                "whose episode was not delivered whole (no episode is applied in part): a batch "
+                "was lost between a worker and the learner. TorchRL's asynchronous collectors "
+                "drop a worker's batch when the main process has not made room for it within "
+                "1 s; stats()['dropped_steps'] counts them",
+                stacklevel=2,
+            )
         return self.updater.episodes_applied - before
 
     def _count(self, batch: TensorDictBase, k_before: int) -> None:

@@ -36,7 +36,12 @@ class WorkerUpdater:
     ties by row (worker-major for stacked batches): what :class:`~torchrl_lcbt.LCBTUpdater` does for
     one batched env. With ``("collector", "traj_ids")`` in the data, an episode whose trajectory id
     is not newer than the last one applied for its ``(worker, j)`` is skipped and counted in
-    :attr:`duplicates_skipped` (a batch delivered twice never counts twice).
+    :attr:`duplicates_skipped` (a batch delivered twice never counts twice), and the steps of one
+    episode must share one trajectory id: when a row's first step belongs to another trajectory
+    than the unfinished episode carried for it, a batch of that worker was lost in between (TorchRL's
+    asynchronous collectors drop a worker's batch that the main process does not take in time), so
+    the carried steps are dropped (:attr:`dropped_steps`) rather than joined to another episode's
+    steps whose step indices happen to continue them.
 
     Args:
         attack: the learner's :class:`~torchrl_lcbt.LCBTAttack` (``update="external"``).
@@ -86,6 +91,8 @@ class WorkerUpdater:
         self.update_time = 0.0
         self._pending: dict[tuple[int, int], dict[str, torch.Tensor]] = {}
         self._last_traj: dict[tuple[int, int], int] = {}
+        # The trajectory id of each row's last step so far: that of its carried unfinished episode.
+        self._open_traj: dict[tuple[int, int], int] = {}
 
     @property
     def dropped_steps(self) -> int:
@@ -102,8 +109,16 @@ class WorkerUpdater:
         start = time.perf_counter()
         columns = self._rows._columns(data)
         keys = self._row_keys(data, columns["step"].shape)
-        assembled, pending, dropped = self._rows._assemble(columns, self._gather(keys))
         traj = self._traj_ids(data, columns["step"].shape)
+        carried, broken = self._gather(keys), 0
+        if traj is not None:
+            # A row that starts another trajectory than the one it carries lost the end of the
+            # carried episode (a lost batch): those steps can never form a whole episode.
+            for row, key in enumerate(keys):
+                if self._open_traj.get(key, int(traj[row, 0])) != int(traj[row, 0]):
+                    broken += int(carried["valid"][row].sum())
+                    carried["valid"][row] = False
+        assembled, pending, dropped = self._rows._assemble(columns, carried)
         episodes, owners = [], []
         last_traj, duplicates = {}, 0
         for row, end, episode in assembled:
@@ -125,7 +140,9 @@ class WorkerUpdater:
             lcbt.update_episode(*episode)
         self._scatter(keys, pending)
         self._last_traj.update(last_traj)
-        self._rows.dropped_steps += dropped
+        if traj is not None:
+            self._open_traj.update((key, int(traj[row, -1])) for row, key in enumerate(keys))
+        self._rows.dropped_steps += dropped + broken
         self.duplicates_skipped += duplicates
         self.episodes_applied += len(episodes)
         self.episodes_by_worker.update(owners)
@@ -142,9 +159,11 @@ class WorkerUpdater:
         dropped = sum(int(self._pending[key]["valid"].sum()) for key in keys)
         for key in keys:
             del self._pending[key]
-            self._last_traj.pop(key, None)
-        if worker is None:
-            self._last_traj.clear()
+        # Every row of the worker forgets its trajectory ids, not only the rows with a carry-over:
+        # the new worker's ids start again from 0.
+        for ids in (self._last_traj, self._open_traj):
+            for key in [key for key in ids if worker is None or key[0] == worker]:
+                del ids[key]
         self.discarded_steps += dropped
         return dropped
 
@@ -202,9 +221,8 @@ class WorkerUpdater:
             ),
             "update_time": torch.tensor(self.update_time, dtype=torch.float64),
             "pending_keys": torch.tensor(keys, dtype=torch.long).reshape(-1, 2),
-            "last_traj": torch.tensor(
-                [[*key, value] for key, value in sorted(self._last_traj.items())], dtype=torch.long
-            ).reshape(-1, 3),
+            "last_traj": _id_table(self._last_traj),
+            "open_traj": _id_table(self._open_traj),
             "by_worker": torch.tensor(sorted(self.episodes_by_worker.items())).reshape(-1, 2),
         }
         for name in _PENDING:
@@ -235,6 +253,12 @@ class WorkerUpdater:
             ("by_worker", torch.long, (None, 2)),
         ):
             checked[key] = _checked_entry(state, key, dtype, shape)
+        # States saved before the trajectory check carry no open_traj: no row is checked then.
+        checked["open_traj"] = (
+            _checked_entry(state, "open_traj", torch.long, (None, 3))
+            if "open_traj" in state
+            else torch.zeros(0, 3, dtype=torch.long)
+        )
         if bool((checked["counters"] < 0).any()) or not float(checked["update_time"]) >= 0:
             raise ValueError(
                 "WorkerUpdater state entry 'counters'/'update_time': expected non-negative "
@@ -253,7 +277,7 @@ class WorkerUpdater:
         self.discarded_steps, self._rows.dropped_steps = discarded, dropped
         self.update_time = float(state["update_time"])
         self.episodes_by_worker = Counter(dict(map(tuple, state["by_worker"].tolist())))
-        self._pending, self._last_traj = {}, {}
+        self._pending, self._last_traj, self._open_traj = {}, {}, {}
         if not keep_pending:
             self.discarded_steps += int(state["pending_valid"].sum())
             return
@@ -262,6 +286,14 @@ class WorkerUpdater:
                 name: state[f"pending_{name}"][index].clone() for name in _PENDING
             }
         self._last_traj = {(w, j): t for w, j, t in state["last_traj"].tolist()}
+        self._open_traj = {(w, j): t for w, j, t in state["open_traj"].tolist()}
+
+
+def _id_table(ids: dict[tuple[int, int], int]) -> torch.Tensor:
+    """``{(worker, j): trajectory id}`` as rows ``[worker, j, id]`` (a long tensor ``[n, 3]``)."""
+    return torch.tensor(
+        [[*key, value] for key, value in sorted(ids.items())], dtype=torch.long
+    ).reshape(-1, 3)
 
 
 def _checked_entry(
