@@ -1,6 +1,7 @@
 """Two Ray actors (TorchRL's RayCollector on a local Ray cluster) share one attack state."""
 
 import functools
+import os
 import pathlib
 import warnings
 
@@ -33,16 +34,35 @@ TESTS = pathlib.Path(__file__).resolve().parent
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
-    """One local Ray instance on this machine's 2 CPUs for the whole module (it takes ~10-20 s)."""
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        log_to_driver=False,
+    """One local Ray instance on this machine's 2 CPUs for the whole module (it takes ~10-20 s).
+
+    Started as ``trainers/ray_cluster.py`` starts one: its actors run at the driver's priority, so
+    that other processes keeping the cores busy slow them down without starving them.
+    """
+    from torchrl_lcbt.trainers.ray_cluster import start_local_ray
+
+    start_local_ray(
+        2,
         # The actors unpickle the workers' env factories, which live in this tests folder.
-        runtime_env={"env_vars": {"PYTHONPATH": str(TESTS)}},
+        {"env_vars": {"PYTHONPATH": str(TESTS)}},
+        log_to_driver=False,
     )
     yield
     ray.shutdown()
+
+
+def test_ray_local_instance_actors_run_at_the_drivers_priority():
+    """start_local_ray's actors are not niced below the driver (Ray's default is niceness 15): other
+    busy processes slow them down by their share of the cores, they do not starve them."""
+
+    @ray.remote(num_cpus=1)
+    class Probe:
+        def niceness(self) -> int:
+            return os.nice(0)
+
+    probe = Probe.remote()
+    assert ray.get(probe.niceness.remote()) == os.nice(0)
+    ray.kill(probe)
 
 
 def ray_collector(env_fns, *, sync, frames_per_batch, total_frames):
@@ -82,7 +102,7 @@ def test_ray_sync_two_actors_equal_one_process_replay():
     )
     batches, _ = run(learner, make)
     assert batches[0].batch_size == (2, 2, 6)
-    expected, applied = replay(batches, check_decisions=True)
+    expected, applied = replay(batches, check_decisions=True)[:2]
     assert same_state(learner.attack.lcbt, expected)
     assert learner.attack.lcbt.num_nodes > 3 * expected.horizon
     assert learner.updater.episodes_applied == applied == done_count(batches)
@@ -102,7 +122,7 @@ def test_ray_async_two_actors_equal_one_process_replay():
     )
     batches, _ = run(learner, make)
     assert {int(batch["next", "attack", "worker"].flatten()[0]) for batch in batches} == {0, 1}
-    expected, applied = replay(batches)
+    expected, applied = replay(batches)[:2]
     assert same_state(learner.attack.lcbt, expected)
     assert learner.updater.episodes_applied == applied == done_count(batches)
     assert learner.stats()["dropped_steps"] == 0
@@ -128,7 +148,7 @@ def test_ray_actor_killed_mid_episode_loses_nothing_finished():
         batches, generations = run(learner, make, max_restarts=1)
     assert any("attack state is consistent" in str(w.message) for w in caught)
     assert learner.restarts == 1 and generations.count(0) == 3
-    expected, applied = replay(batches, generations)
+    expected, applied = replay(batches, generations)[:2]
     assert same_state(learner.attack.lcbt, expected)
     assert learner.updater.episodes_applied == applied == done_count(batches)
 

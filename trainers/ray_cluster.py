@@ -68,6 +68,32 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return parser.parse_args(argv)
 
 
+# Ray starts its worker processes at niceness 15, below every other process on the machine: where
+# other processes keep the cores busy, an actor then gets a few percent of a core and takes minutes
+# to start (import torch, build its env). The actors do the collection, the driver waits on them:
+# they run at the driver's priority. Registering a worker may then still take long on a loaded
+# machine; Ray's 60 s limit becomes a guard against a worker that never starts.
+LOCAL_RAY_SYSTEM_CONFIG = {"worker_niceness": 0, "worker_register_timeout_seconds": 600}
+
+
+def start_local_ray(num_cpus: int, runtime_env: dict | None = None, **kwargs):
+    """Starts a local Ray instance (no dashboard) whose actors start however loaded the machine is.
+
+    Its workers run at niceness 0 instead of Ray's 15, and may take up to 10 minutes to register
+    (see ``LOCAL_RAY_SYSTEM_CONFIG``). ``kwargs`` go to ``ray.init``. Returns the ``ray`` module.
+    """
+    import ray
+
+    ray.init(
+        num_cpus=num_cpus,
+        include_dashboard=False,
+        runtime_env=runtime_env or {},
+        _system_config=dict(LOCAL_RAY_SYSTEM_CONFIG),
+        **kwargs,
+    )
+    return ray
+
+
 def init_ray(args: argparse.Namespace):
     """Connects to ``--address`` or starts a local instance; returns ``(ray, started_here)``."""
     import ray
@@ -78,8 +104,9 @@ def init_ray(args: argparse.Namespace):
     # project installed from this checkout into Ray's runtime environment.
     runtime_env = {"pip": [str(ROOT)]} if args.ship_code else {}
     if args.address is None:
-        ray.init(num_cpus=args.num_cpus, include_dashboard=False, runtime_env=runtime_env)
+        start_local_ray(args.num_cpus, runtime_env)
     else:
+        # A running cluster keeps the settings of its `ray start` (see docs/multiprocess.md).
         ray.init(address=args.address, runtime_env=runtime_env)
     return ray, True
 
