@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -15,6 +14,7 @@ import torch
 from torchrl_lcbt.trainers.builders import Agent, make_policy_network, policy_mlp
 from torchrl_lcbt.trainers.cli import main
 from torchrl_lcbt.trainers.policy_file import save_target_policy
+from waiting import HANG, wait_for
 
 torch.set_num_threads(1)
 
@@ -30,6 +30,14 @@ TINY = [
 @pytest.fixture(autouse=True)
 def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
+
+
+def _logged_frames(out: Path) -> list[int]:
+    """The frame counts of the rows of ``out/metrics.csv`` (written whole, atomically)."""
+    path = out / "metrics.csv"
+    if not path.exists():
+        return []
+    return [int(line.split(",")[0]) for line in path.read_text().splitlines()[1:]]
 
 
 def _error(capsys, argv: list[str]) -> str:
@@ -148,11 +156,13 @@ def test_trainers_cli_resume_after_kill(tmp_path):
     command += ["--frames", "800", "--checkpoint-interval", "100", "--out", str(out)]
     process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 120
-        while not (out / "checkpoint.pt").exists() and time.monotonic() < deadline:
-            assert process.poll() is None, process.stderr.read().decode()
-            time.sleep(0.2)
-        time.sleep(1.0)
+        # Killed once a row is logged after the first checkpoint (at 100 frames, after the row of
+        # 100): the resumed run must then drop the rows written after its checkpoint, not repeat them.
+        wait_for(
+            lambda: (out / "checkpoint.pt").exists() and max(_logged_frames(out), default=0) > 100,
+            "a metrics row after the first checkpoint",
+            process=process,
+        )
     finally:
         process.send_signal(signal.SIGKILL)
         process.wait()
@@ -162,15 +172,14 @@ def test_trainers_cli_resume_after_kill(tmp_path):
         env=env,
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=HANG,
     )
     assert resumed.returncode == 0, resumed.stderr
     summary = json.loads(resumed.stdout)
     assert summary["frames"] == 800
     assert 0 < summary["attack_cost"] <= summary["attack_loss"]
-    lines = (out / "metrics.csv").read_text().splitlines()[1:]
-    frames = [int(line.split(",")[0]) for line in lines]
-    assert frames == sorted(set(frames))  # no row lost or repeated across the kill
+    frames = _logged_frames(out)
+    assert frames == list(range(50, 801, 50))  # no row lost or repeated across the kill
 
 
 def test_trainers_cli_help_shows_only_the_agents_options(capsys):
@@ -193,7 +202,7 @@ def test_trainers_cli_stdout_is_the_json_summary_alone(tmp_path):
     command = [sys.executable, "-m", "torchrl_lcbt.trainers.cli", "--attack", "lcbt", *TINY]
     command = [c for c in command if c != "--no-progress-bar"] + ["--out", str(out)]
     env = {**os.environ, "WANDB_MODE": "disabled"}
-    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=HANG)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == json.loads((out / "summary.json").read_text())
     assert "evaluating" in done.stderr  # the bar says when it evaluates
@@ -267,12 +276,10 @@ def test_trainers_cli_ctrl_c_saves_a_checkpoint_and_exits_130(tmp_path):
     command += ["--frames", "2000", "--checkpoint-interval", "1000", "--out", str(out)]
     process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 200
-        while not (out / "metrics.csv").exists() and time.monotonic() < deadline:
-            assert process.poll() is None, process.stderr.read().decode()
-            time.sleep(0.2)
+        # The first metrics row is written inside the training loop, where Ctrl-C is a request.
+        wait_for(lambda: (out / "metrics.csv").exists(), "the first metrics row", process=process)
         process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=200)
+        stdout, stderr = process.communicate(timeout=HANG)
     finally:
         process.kill()
     assert process.returncode == 130, stderr.decode()
