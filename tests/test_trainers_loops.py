@@ -11,7 +11,8 @@ from torchrl_lcbt.envs import SETTINGS
 from torchrl_lcbt.trainers.cli import main
 from torchrl_lcbt.trainers.config import ALGOS, ATTACKS, ENVS, Config, resolve
 from torchrl_lcbt.trainers.run import train
-from wandb_records import records
+from waiting import wait_for
+from wandb_records import finished_records
 
 torch.set_num_threads(1)
 
@@ -157,9 +158,11 @@ def test_trainers_wandb_offline_run_holds_settings_histogram_and_artifacts(tmp_p
         attack="lcbt",
     )
     train(config)
-    (path,) = (tmp_path / "run" / "wandb").glob("offline-run-*/run-*.wandb")
+    files = (tmp_path / "run" / "wandb").glob
+    wait_for(lambda: len(list(files("offline-run-*/run-*.wandb"))) == 1, "wandb's run file")
+    (path,) = files("offline-run-*/run-*.wandb")
     run, histograms, artifacts = None, [], {}
-    for record in records(path):
+    for record in finished_records(path):
         kind = record.WhichOneof("record_type")
         if kind == "run":
             run = record.run

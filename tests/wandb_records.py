@@ -12,6 +12,8 @@ import struct
 from collections.abc import Iterator
 from pathlib import Path
 
+from google.protobuf.message import DecodeError
+from waiting import wait_for
 from wandb.proto import wandb_internal_pb2
 
 BLOCK = 32 * 1024
@@ -40,3 +42,23 @@ def records(path: Path) -> Iterator[wandb_internal_pb2.Record]:
             record.ParseFromString(pending)
             pending = b""
             yield record
+
+
+def finished_records(path: Path) -> list[wandb_internal_pb2.Record]:
+    """The records of the run file ``path`` once wandb has written its last one (``exit``).
+
+    ``run.finish()`` can return before wandb's service process has written the file out (it writes
+    it when the run's stream closes): on a loaded machine a reader right after ``finish`` finds it
+    short, even without its ``run`` record. This waits for the file's end instead.
+    """
+    found: list[wandb_internal_pb2.Record] = []
+
+    def ends_with_exit() -> bool:
+        try:
+            found[:] = records(path)
+        except (AssertionError, DecodeError):  # not even the header yet, or a record cut short
+            return False
+        return bool(found) and found[-1].WhichOneof("record_type") == "exit"
+
+    wait_for(ends_with_exit, f"wandb writing the exit record of {path}")
+    return found
