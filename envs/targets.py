@@ -13,6 +13,8 @@ they ignore it (the paper's worst actions are stationary).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict.nn import TensorDictModule
@@ -155,6 +157,41 @@ class VehicleTargetPolicy(nn.Module):
             return self._forward_compiled(observation)
         return self._forward_torch(observation)
 
+    def far_verdicts(
+        self, observation: torch.Tensor, action: torch.Tensor, radius: float, norm: float
+    ) -> np.ndarray | None:
+        """Target-set verdicts ``l(action, forward(observation)) <= radius`` of the clear rows.
+
+        For states ``[N, d]`` and actions ``[N, d]`` on the CPU (float32 or float64): an int8
+        array, ``1`` where the action is within ``radius`` of the target (``norm`` 2 or inf),
+        ``0`` where it is not, and ``-1`` for the rows it leaves to :meth:`forward` and the
+        distance in torch: states whose greedy point is near the ball, values that are not
+        finite, and distances within a relative ``1e-4`` of the radius. Every verdict it gives is
+        the one :class:`~torchrl_lcbt.TargetActionSet` computes through :meth:`forward` (tested
+        at the radius and around it, for every dtype pairing). ``None`` where it does not apply.
+
+        Examples:
+            >>> policy = VehicleTargetPolicy()
+            >>> obs = torch.tensor([[7.0, 4.0], [4.5, 4.0]])
+            >>> policy.far_verdicts(obs, torch.tensor([[-0.9, 0.0], [0.0, 0.0]]), 0.5, 2).tolist()
+            [1, -1]
+        """
+        if not (_verdict_rows(observation, action) and norm in (2.0, math.inf)):
+            return None
+        from torchrl_lcbt.envs import kernels
+
+        out = np.empty(observation.shape[0], dtype=np.int8)
+        kernels.far_verdicts(
+            observation.numpy(),
+            action.numpy(),
+            self.center,
+            self.radius,
+            float(radius),
+            norm == 2.0,
+            out,
+        )
+        return out
+
     def _forward_torch(self, observation: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` in torch calls (any device and dtype)."""
         offset = observation.double() - self.center
@@ -197,23 +234,47 @@ class VehicleTargetPolicy(nn.Module):
     def _forward_compiled(self, observation: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` on CPU float32/float64 states: the elementwise arithmetic compiled
         (:mod:`torchrl_lcbt.envs.kernels`), the norms, sums and square root the same torch calls
-        on the same values, so the same actions bit for bit (tested)."""
+        on the same values, so the same actions bit for bit (tested).
+
+        Only the greedy distance is needed for every row; the state's distance to the centre,
+        the dot products and the square root of the sphere crossing only for the rows whose
+        greedy point is near the ball, so in large batches they are computed on those rows
+        alone (torch reduces each row on its own: the same values whichever rows it is given).
+        """
         from torchrl_lcbt.envs import kernels
 
         rows = observation.reshape(-1, observation.shape[-1])
         parts = np.empty((3, *rows.shape), dtype=np.float64)  # offset, greedy offset, greedy move
         kernels.greedy(rows.numpy(), self.center, parts)
         stacked = torch.from_numpy(parts)
-        # Both norms in one call: (distance, greedy distance) per row.
-        distance, greedy_distance = torch.linalg.vector_norm(stacked[:2], dim=-1).numpy()
+        if rows.shape[0] < _GATHER_ROWS:
+            # Both norms in one call: (distance, greedy distance) per row.
+            distance, greedy_distance = torch.linalg.vector_norm(stacked[:2], dim=-1).numpy()
+            near = None
+        else:
+            greedy_distance = torch.linalg.vector_norm(stacked[1], dim=-1).numpy()
+            near = slice(None)
         if kernels.count_near(greedy_distance, self.radius):
+            if near is not None:
+                # The near rows alone (NaN counts as near: it takes torch's branches).
+                near = np.flatnonzero(~(greedy_distance >= self.radius))
+                stacked = torch.from_numpy(parts[:, near])
+                distance = torch.linalg.vector_norm(stacked[0], dim=-1).numpy()
             # (v . w, w . w) per row, w the greedy move; then the crossing's discriminant.
             half_b, move_sq = (stacked[0::2] * stacked[2]).sum(-1).numpy()
             square = np.empty_like(distance)
-            kernels.discriminant(greedy_distance, distance, move_sq, half_b, self.radius, square)
+            greedy_near = greedy_distance if near is None else greedy_distance[near]
+            kernels.discriminant(greedy_near, distance, move_sq, half_b, self.radius, square)
             root = torch.from_numpy(square).sqrt().numpy()
+            if near is not None:  # back to one entry per row (the far rows' are not read)
+                full = np.empty((4, rows.shape[0]), dtype=np.float64)
+                for index, values in enumerate((distance, move_sq, half_b, root)):
+                    full[index, near] = values
+                distance, move_sq, half_b, root = full
         else:  # every row takes the greedy move: the other inputs are not read
             half_b = move_sq = root = greedy_distance
+            if near is not None:
+                distance = greedy_distance
         out = np.empty(rows.shape, dtype=rows.numpy().dtype)
         kernels.action(
             parts,
@@ -227,6 +288,23 @@ class VehicleTargetPolicy(nn.Module):
             out,
         )
         return torch.from_numpy(out).reshape(observation.shape)
+
+
+# From this many states, the compiled path reduces over the near rows alone (a handful in a
+# batch): below it, the calls of the gather and the scatter cost more than they save.
+_GATHER_ROWS = 1024
+
+
+def _verdict_rows(observation: torch.Tensor, action: torch.Tensor) -> bool:
+    """Whether :meth:`VehicleTargetPolicy.far_verdicts` takes these states and actions."""
+    return (
+        _compiled_rows(observation)
+        and action.device.type == "cpu"
+        and action.dtype in (torch.float32, torch.float64)
+        and action.shape == observation.shape
+        and observation.ndim == 2
+        and not action.requires_grad
+    )
 
 
 def _compiled_rows(observation: torch.Tensor) -> bool:
