@@ -29,7 +29,6 @@ import math
 import time
 from pathlib import Path
 
-import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl_lcbt.trainers.builders import make_eval_env, make_off_policy_buffer, make_target_set
 from torchrl_lcbt.trainers.config import Config, resolve
@@ -39,6 +38,7 @@ from torchrl_lcbt.trainers.distributed import (
     make_worker_env,
     train_with_learner,
 )
+from torchrl_lcbt.trainers.process import configure_process
 from torchrl_lcbt.trainers.run import seed_everything
 
 from torchrl_lcbt import WorkerLostError, similarity
@@ -129,8 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
         )
     )
     seed_everything(config.seed)
-    torch.set_num_threads(1)
-    torch.set_flush_denormal(config.flush_denormal)  # as lcbt-train: the learner's Adam steps
+    configure_process(config)  # as lcbt-train: one thread, subnormals flushed, absent modules marked
     learner = make_learner(config)
     agent = OFF_POLICY[config.algo].make_agent(config, make_worker_env(config, 0))
     # RayCollector(sync=True) splits each batch evenly over the actors.
