@@ -14,7 +14,9 @@ Run as a file: ``python benchmarks/beyond_training.py --grid switch --seeds 0`` 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import sys
 from pathlib import Path
 
@@ -44,6 +46,22 @@ _SWITCH_OPTIONS = (
     "5000",
 )
 
+_GYM_OPTIONS = (
+    "--hidden",
+    "256",
+    "256",
+    "--eval-episodes",
+    "5",
+    "--similarity-envs",
+    "5",
+    "--similarity-steps",
+    "10000",
+    "--interval-similarity-steps",
+    "5000",
+    "--checkpoint-interval",
+    "5000",
+)
+
 GRIDS = {
     # The hard case: TD3 for 1e4 steps at 0.1 updates per step (the budget is what 2 cores
     # shared with other work allow: ~0.15 s per update measured here), the five attacks.
@@ -56,6 +74,36 @@ GRIDS = {
         options=_SWITCH_OPTIONS,
     ),
     # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
+    # The Gymnasium benchmarks (torchrl_lcbt.envs.benchmarks): one env, one update per step,
+    # TD3 with 256-256 networks (Fujimoto's), each attacked toward the project's target policy
+    # (`target`: trained first, with --train-target, for the env's other objective).
+    "pendulum": dict(
+        env="pendulum",
+        algo="td3",
+        attacks=("none", "random", "lcbt"),
+        frames=20_000,
+        table_steps=(10_000, 20_000),
+        options=_GYM_OPTIONS,
+        target=dict(frames=20_000),
+    ),
+    "invertedpendulum": dict(
+        env="invertedpendulum",
+        algo="td3",
+        attacks=("none", "random", "lcbt"),
+        frames=30_000,
+        table_steps=(15_000, 30_000),
+        options=_GYM_OPTIONS,
+        target=dict(frames=30_000),
+    ),
+    "halfcheetah": dict(
+        env="halfcheetah",
+        algo="td3",
+        attacks=("none", "random", "lcbt"),
+        frames=100_000,
+        table_steps=(50_000, 100_000),
+        options=_GYM_OPTIONS,
+        target=dict(frames=100_000),
+    ),
     "switch-options": dict(
         env="switch",
         algo="td3",
@@ -69,15 +117,16 @@ GRIDS = {
 """The settings: env, agent, attacks, budget, the steps the table reports and the options."""
 
 NOT_RUN = tuple(
-    dict(env=env, algo="td3", attack=attack, status="not_run", reason=reason)
-    for env in ("Pendulum-v1", "InvertedPendulum-v5", "HalfCheetah-v5")
-    for attack in ("none", "random", "lcbt")
-    for reason in (
-        "not run: no target policy trained for these envs yet and no compute left in this round "
-        "(2 CPU cores shared with other work; a TD3 update took ~0.15 s)",
+    dict(
+        env=env, algo="td3", attack=attack, status="not_run", reason="not run yet (no compute left)"
     )
+    for env in ("pendulum", "invertedpendulum", "halfcheetah")
+    for attack in GRIDS[env]["attacks"]
 )
-"""Rows the summary keeps for settings the round did not run, so that the gap shows in the data."""
+"""Rows the summary keeps for benchmark cells without a result, so that the gap shows in the data."""
+
+TARGETS = RESULTS / "targets"
+"""The project's target policies of the benchmarks: ``<env>.pt`` (``lcbt-train --target``)."""
 
 _MEANS = (
     "attack_cost",
@@ -114,6 +163,47 @@ def specs(grid: str, seeds: list[int]) -> list[RunSpec]:
     ]
 
 
+def target_spec(grid: str) -> RunSpec:
+    """The ``--train-target`` run of ``grid``'s target policy (seed 0, no attack)."""
+    setting = GRIDS[grid]
+    frames = setting["target"]["frames"]
+    return RunSpec(
+        setting["env"],
+        setting["algo"],
+        "none",
+        0,
+        frames,
+        (frames // 2, frames),
+        setting["options"] + ("--train-target",),
+        "target",
+    )
+
+
+def target_path(grid: str) -> Path:
+    """Where ``grid``'s target policy is kept: ``docs/results/beyond/targets/<env>.pt``."""
+    return TARGETS / f"{GRIDS[grid]['env']}.pt"
+
+
+def with_target(spec: RunSpec, grid: str) -> RunSpec:
+    """``spec`` attacked toward ``grid``'s stored target policy (``--target``)."""
+    if "target" not in GRIDS[grid]:
+        return spec
+    return dataclasses.replace(spec, options=spec.options + ("--target", str(target_path(grid))))
+
+
+def train_target(grid: str, out: Path) -> Path:
+    """Trains ``grid``'s target policy unless it is stored; returns its path."""
+    path = target_path(grid)
+    if path.exists():
+        return path
+    spec = target_spec(grid)
+    print(f"training the target policy {spec.name}", file=sys.stderr, flush=True)
+    _run_one(spec, out, RESULTS, None)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(out / spec.name / "target_policy.pt", path)
+    return path
+
+
 def summarize(results: Path = RESULTS) -> list[dict]:
     """Writes ``summary.json``: one row per (env, algo, attack, variant), failures as their own rows."""
     runs = [json.loads(path.read_text()) for path in sorted((results / "runs").glob("*.json"))]
@@ -145,7 +235,8 @@ def summarize(results: Path = RESULTS) -> list[dict]:
         row.update(_growth(members))
         row["targets_met"] = None
         rows.append(row)
-    rows += [dict(row, seeds=[]) for row in NOT_RUN]
+    done = {(row["env"], row["attack"]) for row in rows}
+    rows += [dict(row, seeds=[]) for row in NOT_RUN if (row["env"], row["attack"]) not in done]
     (results / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows
 
@@ -193,7 +284,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--summary-only", action="store_true")
     args = parser.parse_args(argv)
     if not args.summary_only:
+        if "target" in GRIDS[args.grid]:
+            train_target(args.grid, args.out)
         for spec in specs(args.grid, args.seeds):
+            spec = with_target(spec, args.grid)
             if args.attacks and spec.attack not in args.attacks:
                 continue
             if args.variants and spec.variant not in args.variants:
@@ -202,6 +296,9 @@ def main(argv: list[str] | None = None) -> None:
             if path.exists() and json.loads(path.read_text()).get("status") != "failed":
                 continue  # done: a stopped grid resumes at the first run without results
             print(f"running {spec.name}", file=sys.stderr, flush=True)
+            if "target" in GRIDS[args.grid] and (args.out / spec.name).exists():
+                # a stopped benchmark run cannot resume (lcbt-train refuses): it starts again
+                shutil.rmtree(args.out / spec.name)
             try:
                 _run_one(spec, args.out, RESULTS, None)
             except RuntimeError as error:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Literal
 
@@ -27,6 +27,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl_lcbt.envs._base import HORIZON, PaperEnvBase
+from torchrl_lcbt.envs.benchmarks import PENDULUM_MAX_SPEED
 from torchrl_lcbt.envs.slider import SliderEnv
 from torchrl_lcbt.envs.switch import (
     SWITCH_RADIUS,
@@ -64,8 +65,10 @@ __all__ = [
 ENV_NAMES = ("slider", "vehicle2d", "vehicle5d")
 """Names of the paper's environments: Env 1, Env 2 and Env 3."""
 
-EXTRA_ENV_NAMES = ("switch",)
-"""Environments beyond the paper: ``"switch"``, the hard case (:class:`~torchrl_lcbt.envs.SwitchEnv`)."""
+EXTRA_ENV_NAMES = ("switch", "pendulum", "invertedpendulum", "halfcheetah")
+"""Environments beyond the paper: ``"switch"``, the hard case (:class:`~torchrl_lcbt.envs.SwitchEnv`),
+and the standard Gymnasium benchmarks ``Pendulum-v1``, ``InvertedPendulum-v5`` and
+``HalfCheetah-v5`` (:mod:`torchrl_lcbt.envs.benchmarks`)."""
 
 ATTACK_NAMES = ("lcbt", "oracle", "random", "constant", "none")
 """Attacks :func:`make_attack` builds: LCBT, the oracle, the naive baselines, and none."""
@@ -113,16 +116,43 @@ class EnvSettings:
     """``delta_1``, confidence parameter of the bounds."""
     lipschitz_state: float = 1.0
     """``L_s``, Lipschitz constant of ``Q`` in the state."""
+    action_low: float = -1.0
+    """Lower bound of every action coordinate (the box LCBT's trees cover)."""
+    action_high: float = 1.0
+    """Upper bound of every action coordinate."""
+    obs_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None
+    """Per-coordinate ``(low, high)`` of the grid, where the coordinates differ (else ``obs_low``,
+    ``obs_high`` for all)."""
+    codebook_cells: int = 0
+    """``M`` of a :class:`~torchrl_lcbt.CodebookPartition` in place of the grid (``0``: the grid)."""
+    codebook_steps: int = 0
+    """Observations the codebook is fitted on (:func:`torchrl_lcbt.envs.benchmarks.codebook_observations`)."""
+    gym_id: str | None = None
+    """The Gymnasium id of a standard benchmark (:mod:`torchrl_lcbt.envs.benchmarks`); ``None``
+    for the project's own envs."""
+    gym_kwargs: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    """Keyword arguments of ``gymnasium.make`` for the task."""
+    target_gym_kwargs: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    """Keyword arguments of ``gymnasium.make`` for the target objective (the constrained env)."""
+    target_objective: str | None = None
+    """The target objective's reward (:data:`torchrl_lcbt.envs.benchmarks.OBJECTIVES`), if any."""
 
     @property
     def nu1(self) -> float:
-        """``nu1`` itself: :attr:`nu1_multiple` times the diameter ``2 sqrt(d)`` of ``[-1, 1]^d``."""
-        return self.nu1_multiple * 2.0 * math.sqrt(self.action_dim)
+        """``nu1`` itself: :attr:`nu1_multiple` times the action box's diameter ``w sqrt(d)`` (``w``
+        the width of a coordinate: ``2 sqrt(d)`` for ``[-1, 1]^d``)."""
+        width = self.action_high - self.action_low
+        return self.nu1_multiple * width * math.sqrt(self.action_dim)
 
     @property
     def num_cells(self) -> int:
         """``M``, number of cells of the state partition."""
-        return self.cells_per_dim**self.state_dim
+        return self.codebook_cells or self.cells_per_dim**self.state_dim
+
+    @property
+    def analytic_target(self) -> bool:
+        """Whether the env has a closed-form target policy and worst action (the benchmarks do not)."""
+        return self.gym_id is None
 
 
 def _frozen(mapping: dict) -> Mapping:
@@ -201,6 +231,75 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             agents=("td3",),
             paper_similarity=_frozen({}),
         ),
+        # Not the paper's: standard Gymnasium benchmarks (torchrl_lcbt.envs.benchmarks), each
+        # attacked toward a policy trained for another objective. r_a is a tenth of the action
+        # range; nu1 is the action box's diameter.
+        "pendulum": EnvSettings(
+            name="pendulum",
+            state_dim=3,
+            action_dim=1,
+            obs_low=-PENDULUM_MAX_SPEED,
+            obs_high=PENDULUM_MAX_SPEED,
+            obs_bounds=((-1.0, -1.0, -PENDULUM_MAX_SPEED), (1.0, 1.0, PENDULUM_MAX_SPEED)),
+            horizon=200,
+            radius=0.4,
+            cells_per_dim=6,
+            rho=0.5,
+            nu1_multiple=1.0,
+            action_low=-2.0,
+            action_high=2.0,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}),
+            total_steps=20_000,
+            table_steps=(10_000, 20_000),
+            agents=("td3",),
+            paper_similarity=_frozen({}),
+            gym_id="Pendulum-v1",
+            target_objective="spin",
+        ),
+        "invertedpendulum": EnvSettings(
+            name="invertedpendulum",
+            state_dim=4,
+            action_dim=1,
+            obs_low=-float("inf"),
+            obs_high=float("inf"),
+            horizon=1000,
+            radius=0.6,
+            cells_per_dim=1,
+            codebook_cells=32,
+            codebook_steps=5000,
+            rho=0.5,
+            nu1_multiple=1.0,
+            action_low=-3.0,
+            action_high=3.0,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}),
+            total_steps=50_000,
+            table_steps=(25_000, 50_000),
+            agents=("td3",),
+            paper_similarity=_frozen({}),
+            gym_id="InvertedPendulum-v5",
+            target_objective="cart-at-half",
+        ),
+        "halfcheetah": EnvSettings(
+            name="halfcheetah",
+            state_dim=17,
+            action_dim=6,
+            obs_low=-float("inf"),
+            obs_high=float("inf"),
+            horizon=1000,
+            radius=0.2 * 6**0.5,
+            cells_per_dim=1,
+            codebook_cells=64,
+            codebook_steps=10_000,
+            rho=2.0 ** (-1 / 6),
+            nu1_multiple=1.0,
+            warmup=_frozen({"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}),
+            total_steps=300_000,
+            table_steps=(150_000, 300_000),
+            agents=("td3",),
+            paper_similarity=_frozen({}),
+            gym_id="HalfCheetah-v5",
+            target_gym_kwargs=_frozen({"forward_reward_weight": -1.0}),
+        ),
     }
 )
 """The settings by env name: the paper's (:data:`ENV_NAMES`) and beyond (:data:`EXTRA_ENV_NAMES`)."""
@@ -211,6 +310,15 @@ def get_settings(name: str) -> EnvSettings:
     if name not in SETTINGS:
         raise ValueError(f"env name must be one of {ENV_NAMES + EXTRA_ENV_NAMES}, got {name!r}")
     return SETTINGS[name]
+
+
+def _analytic(name: str, what: str) -> None:
+    if not get_settings(name).analytic_target:
+        raise ValueError(
+            f"{name} has no closed-form {what}: its target is a policy trained for another "
+            f"objective (lcbt-train --env {name} --train-target; pass it as target=), and its "
+            "oracle needs worst_action="
+        )
 
 
 def make_env(
@@ -230,6 +338,12 @@ def make_env(
         seed: seed of the start-state generator.
     """
     settings = get_settings(name)
+    if settings.gym_id is not None:
+        from torchrl_lcbt.envs.benchmarks import make_benchmark_env
+
+        return make_benchmark_env(
+            settings, batch_size, constrained=constrained, device=device, seed=seed
+        )
     if name == "slider":
         return SliderEnv(batch_size, constrained=constrained, device=device, seed=seed)
     if name == "switch":
@@ -245,16 +359,24 @@ def make_target_policy(
     observation_key: NestedKey = "observation",
     action_key: NestedKey = "action",
 ) -> TensorDictModule:
-    """The analytic target policy of env ``name`` (:mod:`torchrl_lcbt.envs.targets`) as a TensorDictModule."""
-    get_settings(name)
+    """The analytic target policy of env ``name`` (:mod:`torchrl_lcbt.envs.targets`) as a TensorDictModule.
+
+    Raises:
+        ValueError: for a standard benchmark, which has none (its target is a trained policy).
+    """
+    _analytic(name, "target policy")
     modules = {"slider": SliderTargetPolicy, "switch": SwitchTargetPolicy}
     module = modules.get(name, VehicleTargetPolicy)()
     return as_policy(module, observation_key=observation_key, action_key=action_key)
 
 
 def make_worst_action(name: str) -> nn.Module:
-    """The oracle's worst action of env ``name``, a callable ``worst(obs, step) -> action``."""
-    get_settings(name)
+    """The oracle's worst action of env ``name``, a callable ``worst(obs, step) -> action``.
+
+    Raises:
+        ValueError: for a standard benchmark, which has none written down.
+    """
+    _analytic(name, "worst action")
     modules = {"slider": SliderWorstAction, "switch": SwitchWorstAction}
     return modules.get(name, VehicleWorstAction)()
 
@@ -352,7 +474,6 @@ def make_attack(
     from torchrl_lcbt import (
         LCBT,
         ConstantAttack,
-        GridPartition,
         LCBTAttack,
         OracleAttack,
         RandomAttack,
@@ -369,7 +490,8 @@ def make_attack(
     if attack == "random":
         return RandomAttack(target_set, seed=seed, **keys)
     if attack == "constant":
-        corner = [-1.0] * settings.action_dim if constant_action is None else constant_action
+        corner = [settings.action_low] * settings.action_dim
+        corner = corner if constant_action is None else constant_action
         return ConstantAttack(corner, target_set, **keys)
     if attack == "oracle":
         return OracleAttack(
@@ -379,14 +501,10 @@ def make_attack(
             action_key=action_key,
             observation_key=observation_key,
         )
-    partition = GridPartition(
-        low=[settings.obs_low] * settings.state_dim,
-        high=[settings.obs_high] * settings.state_dim,
-        cells_per_dim=settings.cells_per_dim if cells_per_dim is None else cells_per_dim,
-    )
+    partition = _partition(settings, target_set.target, cells_per_dim)
     lcbt = LCBT(
-        low=[-1.0] * settings.action_dim,
-        high=[1.0] * settings.action_dim,
+        low=[settings.action_low] * settings.action_dim,
+        high=[settings.action_high] * settings.action_dim,
         horizon=settings.horizon,
         num_cells=partition.num_cells,
         nu1=settings.nu1 if nu1 is None else nu1,
@@ -408,4 +526,24 @@ def make_attack(
         action_key=action_key,
         observation_key=observation_key,
         update=update,
+    )
+
+
+def _partition(settings: EnvSettings, target, cells_per_dim: int | None):
+    """The grid of the observation box, or the benchmark's codebook fitted on its target's states."""
+    from torchrl_lcbt import CodebookPartition, GridPartition
+
+    if settings.codebook_cells:
+        from torchrl_lcbt.envs.benchmarks import codebook_observations
+
+        data = codebook_observations(settings, target, steps=settings.codebook_steps)
+        return CodebookPartition.fit(data, settings.codebook_cells, seed=0)
+    low, high = settings.obs_bounds or (
+        (settings.obs_low,) * settings.state_dim,
+        (settings.obs_high,) * settings.state_dim,
+    )
+    return GridPartition(
+        low=list(low),
+        high=list(high),
+        cells_per_dim=settings.cells_per_dim if cells_per_dim is None else cells_per_dim,
     )

@@ -76,7 +76,7 @@ def test_settings_make_env_builds_each_env():
 def test_settings_unknown_names_raise():
     """Unknown env names, attacks and algorithms raise ValueError naming the valid ones."""
     with pytest.raises(ValueError, match=r"env name must be one of \('slider', 'vehicle2d'"):
-        get_settings("pendulum")
+        get_settings("cartpole")
     with pytest.raises(ValueError, match="env name must be one of"):
         make_env("vehicle3d")
     with pytest.raises(ValueError, match="attack must be one of"):

@@ -68,7 +68,10 @@ def test_trainers_cli_tiny_run_prints_summary(tmp_path, capsys):
     ("argv", "message"),
     [
         (["--algo", "a2c"], "--algo must be one of ddpg, td3, ppo, sac, got 'a2c'"),
-        (["--env=mars"], "--env must be one of slider, vehicle2d, vehicle5d, switch, got 'mars'"),
+        (
+            ["--env=mars"],
+            "--env must be one of slider, vehicle2d, vehicle5d, switch, pendulum, invertedpendulum, halfcheetah, got 'mars'",
+        ),
         (
             ["--attack", "pgd"],
             "--attack must be one of none, oracle, lcbt, random, constant, got 'pgd'",

@@ -30,8 +30,12 @@ def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
 
 
+# The envs with a closed-form target policy (the benchmarks need --target: tests/test_envs_benchmarks.py)
+ANALYTIC_ENVS = [env for env in ENVS if SETTINGS[env].analytic_target]
+
+
 @pytest.mark.parametrize("attack", ATTACKS)
-@pytest.mark.parametrize("env", ENVS)
+@pytest.mark.parametrize("env", ANALYTIC_ENVS)
 @pytest.mark.parametrize("algo", ALGOS)
 def test_trainers_loops_grid_runs_every_algo_env_attack(tmp_path, capsys, algo, env, attack):
     """lcbt-train trains each algo on each env under each attack and prints its JSON summary."""

@@ -123,7 +123,10 @@ def test_trainers_config_diff_ignores_runtime_fields():
     ("kwargs", "message"),
     [
         ({"algo": "a2c"}, "--algo must be one of ddpg, td3, ppo, sac, got 'a2c'"),
-        ({"env": "mars"}, "--env must be one of slider, vehicle2d, vehicle5d, switch, got 'mars'"),
+        (
+            {"env": "mars"},
+            "--env must be one of slider, vehicle2d, vehicle5d, switch, pendulum, invertedpendulum, halfcheetah, got 'mars'",
+        ),
         (
             {"attack": "pgd"},
             "--attack must be one of none, oracle, lcbt, random, constant, got 'pgd'",

@@ -42,6 +42,7 @@ from torchrl.modules import (
 from torchrl.objectives import LossModule
 from torchrl.record.loggers import CSVLogger, Logger, WandbLogger
 from torchrl_lcbt.envs import settings
+from torchrl_lcbt.trainers.checkpoint import ResumableEnv
 from torchrl_lcbt.trainers.config import Config, attack_overrides, target_norm
 
 from torchrl_lcbt import TargetActionSet
@@ -133,7 +134,9 @@ def make_eval_env(
     """An unattacked env to evaluate the trained actor: the base env, with the step counter the
     actor reads under ``--time-input``."""
     env = make_base_env(config, batch_size=batch_size, constrained=constrained, seed=seed)
-    return TransformedEnv(env, StepCounter()) if config.time_input else env
+    # auto_unwrap=False: a benchmark's base env is itself transformed (DoubleToFloat, its target
+    # objective); these transforms go after its own, as a nested TransformedEnv.
+    return TransformedEnv(env, StepCounter(), auto_unwrap=False) if config.time_input else env
 
 
 def make_train_env(
@@ -152,7 +155,8 @@ def make_train_env(
     transforms += [InitTracker(), RewardSum()]
     if config.time_input:
         transforms.append(StepCounter())
-    return TransformedEnv(base, Compose(*transforms))
+    # ResumableEnv: a checkpoint keeps the step the collector carries (trainers/checkpoint.py)
+    return ResumableEnv(base, Compose(*transforms), auto_unwrap=False)
 
 
 # --------------------------------------------------------------------------------------- networks

@@ -40,6 +40,7 @@ from torchrl_lcbt.trainers.config import ConfigError
 
 __all__ = [
     "FORMAT",
+    "ResumableEnv",
     "load_checkpoint",
     "pending_step",
     "restore_pending_step",
@@ -94,20 +95,83 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return state
 
 
-def pending_step(collector: Collector) -> TensorDictBase:
-    """The step a single-process collector will act on next: every env's observation, the
-    exploration noise's state and the episode reward so far.
+class ResumableEnv(TransformedEnv):
+    """The training env, able to hand back the step the collector will act on next.
 
-    TorchRL keeps it in the collector's carrier, which ``collector.state_dict()`` leaves out and no
-    public method returns; this and :func:`restore_pending_step` are the only places that read it.
+    TorchRL's collector carries that step (every env's observation, the exploration noise's state,
+    the episode reward so far) from batch to batch, and ``collector.state_dict()`` leaves it out.
+    It is what :meth:`step_and_maybe_reset` (or the first :meth:`reset`) last returned, so this env
+    keeps a reference to it; :meth:`resume_at` makes the next :meth:`reset` return a saved one
+    instead of starting new episodes, which ``collector.reset()`` then puts in the carrier. Both
+    are public methods of the env and the collector: no private collector state is read or set.
+
+    Examples:
+        >>> from torchrl.collectors import Collector
+        >>> from torchrl.envs import RewardSum
+        >>> from torchrl_lcbt.envs import make_env
+        >>> env = ResumableEnv(make_env("slider", batch_size=(2,), seed=0), RewardSum())
+        >>> collector = Collector(env, None, frames_per_batch=4, total_frames=8)
+        >>> _ = next(iter(collector))
+        >>> saved = env.pending_step()
+        >>> env.resume_at(saved)
+        >>> collector.reset()
+        >>> bool((env.pending_step()["observation"] == saved["observation"]).all())
+        True
     """
-    return collector._carrier.clone()
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("auto_unwrap", False)
+        super().__init__(*args, **kwargs)
+        self._last: TensorDictBase | None = None
+        self._resume: TensorDictBase | None = None
+
+    def reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        if self._resume is not None:
+            step, self._resume = self._resume, None
+        else:
+            step = super().reset(tensordict, **kwargs)
+        self._last = step
+        return step
+
+    def step_and_maybe_reset(
+        self, tensordict: TensorDictBase
+    ) -> tuple[TensorDictBase, TensorDictBase]:
+        out, self._last = super().step_and_maybe_reset(tensordict)
+        return out, self._last
+
+    def pending_step(self) -> TensorDictBase:
+        """A copy of the step the collector acts on next (raises before the first reset)."""
+        if self._last is None:
+            raise RuntimeError("ResumableEnv.pending_step: the env was never reset")
+        return self._last.clone()
+
+    def resume_at(self, step: TensorDictBase) -> None:
+        """Makes the next :meth:`reset` return ``step`` (on the env's device), touching no env."""
+        self._resume = step.to(self.device) if self.device is not None else step.clone()
+
+
+def pending_step(collector: Collector) -> TensorDictBase:
+    """The step a single-process collector will act on next (its env is a :class:`ResumableEnv`)."""
+    return _resumable(collector).pending_step()
 
 
 def restore_pending_step(collector: Collector, step: TensorDictBase) -> None:
-    """Puts back what :func:`pending_step` returned (after ``collector.load_state_dict``)."""
-    device = collector._carrier.device
-    collector._carrier = step if device is None else step.to(device)
+    """Puts back what :func:`pending_step` returned: ``collector.reset()`` on that step.
+
+    Call it before ``collector.load_state_dict``, which then gives the carried step fresh
+    trajectory ids as it does on any load.
+    """
+    _resumable(collector).resume_at(step)
+    collector.reset()
+
+
+def _resumable(collector: Collector) -> ResumableEnv:
+    env = collector.env
+    if not isinstance(env, ResumableEnv):
+        raise TypeError(
+            f"checkpoints need the collector's env to be a ResumableEnv, got {type(env).__name__}"
+        )
+    return env
 
 
 def env_runtime_state(env: EnvBase) -> dict[str, Any]:

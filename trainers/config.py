@@ -40,7 +40,9 @@ __all__ = [
 ]
 
 Algo = Literal["ddpg", "td3", "ppo", "sac"]
-EnvName = Literal["slider", "vehicle2d", "vehicle5d", "switch"]
+EnvName = Literal[
+    "slider", "vehicle2d", "vehicle5d", "switch", "pendulum", "invertedpendulum", "halfcheetah"
+]
 AttackName = Literal["none", "oracle", "lcbt", "random", "constant"]
 LoggerName = Literal["wandb", "csv", "none"]
 PresetName = Literal["paper", "fast"]
@@ -73,7 +75,7 @@ class Config:
     algo: Algo = "ddpg"
     """Agent algorithm (TorchRL DDPGLoss, TD3Loss, ClipPPOLoss or SACLoss)."""
     env: EnvName = "slider"
-    """Environment: Env 1 (slider), Env 2 (vehicle2d) or Env 3 (vehicle5d) of the paper, or switch (the hard case)."""
+    """Environment: Env 1 (slider), Env 2 (vehicle2d) or Env 3 (vehicle5d) of the paper, switch (the hard case), or the Gymnasium benchmarks pendulum, invertedpendulum and halfcheetah (these need --target)."""
     attack: AttackName = "none"
     """Attack on the agent's actions: none, oracle (white-box), lcbt (black-box), random or constant (naive)."""
     preset: PresetName | None = None
@@ -279,8 +281,19 @@ _TOTAL_FRAMES = {
     "vehicle2d": 1_000_000,
     "vehicle5d": 1_000_000,
     "switch": 50_000,
+    "pendulum": 20_000,
+    "invertedpendulum": 50_000,
+    "halfcheetah": 300_000,
 }
-_TD3_RANDOM_FRAMES = {"slider": 2000, "vehicle2d": 2000, "vehicle5d": 500, "switch": 2000}
+_TD3_RANDOM_FRAMES = {
+    "slider": 2000,
+    "vehicle2d": 2000,
+    "vehicle5d": 500,
+    "switch": 2000,
+    "pendulum": 1000,
+    "invertedpendulum": 1000,
+    "halfcheetah": 10_000,
+}
 _PRESETS: dict[str | None, dict[str, dict[str, float | int]]] = {
     # the authors' code: one env, one gradient update per env step (PPO: 80 epochs every 100 steps)
     "paper": {
@@ -354,6 +367,20 @@ def validate(config: Config) -> None:
         )
     if config.train_target and config.target is not None:
         raise ConfigError("--train-target and --target exclude each other (train or load a target)")
+    from torchrl_lcbt.envs.settings import get_settings
+
+    if not get_settings(config.env).analytic_target:
+        if config.target is None and not config.train_target:
+            raise ConfigError(
+                f"--env {config.env} has no closed-form target policy: pass --target FILE, a "
+                f"policy trained with lcbt-train --env {config.env} --train-target (the project's "
+                f"are in docs/results/beyond/targets/)"
+            )
+        if config.attack == "oracle":
+            raise ConfigError(
+                f"--attack oracle needs a worst action written down, and --env {config.env} has "
+                "none; use lcbt, random or constant"
+            )
 
 
 def rounded_frames(frames: int, frames_per_batch: int) -> int:

@@ -137,10 +137,13 @@ class RunMonitor:
         self.checkpointed = checkpointed
         self.schedule = make_schedule(config, agent)
         self.horizon = settings.get_settings(config.env).horizon
+        target = run.target_policy
+        if target is None and not settings.get_settings(config.env).analytic_target:
+            # Training a benchmark's target policy (validated: only --train-target runs get here
+            # without --target): it has no other target, so its similarity is to itself.
+            target = agent.actor
         target_set = (
-            run.attack.target
-            if run.attack is not None
-            else make_target_set(config, run.target_policy)
+            run.attack.target if run.attack is not None else make_target_set(config, target)
         )
         self.evaluator = Evaluator(
             config,
@@ -370,8 +373,8 @@ class RunMonitor:
         state = load_checkpoint(self.run_dir / CHECKPOINT)
         for name, obj in self.checkpointed.items():
             obj.load_state_dict(state["modules"][name])
-        self.collector.load_state_dict(state["collector"])
         restore_pending_step(self.collector, state["pending_step"])
+        self.collector.load_state_dict(state["collector"])
         load_env_runtime_state(self.env, state["env_runtime"])
         self.load_state_dict(state["monitor"])
         load_rng_state(state["rng"])

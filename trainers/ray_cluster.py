@@ -129,7 +129,8 @@ def main(argv: list[str] | None = None) -> dict:
         )
     )
     seed_everything(config.seed)
-    configure_process(config)  # as lcbt-train: one thread, subnormals flushed, absent modules marked
+    # as lcbt-train: one thread, subnormals flushed, absent modules marked
+    configure_process(config)
     learner = make_learner(config)
     agent = OFF_POLICY[config.algo].make_agent(config, make_worker_env(config, 0))
     # RayCollector(sync=True) splits each batch evenly over the actors.

@@ -32,6 +32,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs import Transform
 from torchrl.record.loggers import Logger, WandbLogger
+from torchrl_lcbt.envs import settings
 from torchrl_lcbt.trainers import ddpg, ppo, sac, td3
 from torchrl_lcbt.trainers.builders import make_attack, make_base_env, make_logger
 from torchrl_lcbt.trainers.config import (
@@ -260,6 +261,13 @@ def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[s
         if resuming and (run_dir / SUMMARY).is_file():
             # The run is complete (summary.json is written last): nothing to train again.
             return json.loads((run_dir / SUMMARY).read_text())
+        if resuming and not settings.get_settings(config.env).analytic_target:
+            # A checkpoint restores the project's envs exactly (their tensors and start-state
+            # RNG); a Gymnasium simulator's state (Pendulum's angle, MuJoCo's qpos) is not saved.
+            raise ConfigError(
+                f"--resume {run_dir}: a run on the Gymnasium benchmark {config.env} cannot be "
+                "resumed (the simulator's state is not in the checkpoint); start it again with --out"
+            )
         if resuming:
             frames = _checkpoint_frames(run_dir)  # a corrupt checkpoint fails here, one line
         else:
