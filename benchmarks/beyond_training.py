@@ -20,7 +20,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from torchrl_lcbt.trainers.aggregate import _growth
+from torchrl_lcbt.trainers.aggregate import _growth, _tenths
 from torchrl_lcbt.trainers.aggregate import mean as _mean
 from torchrl_lcbt.trainers.aggregate import spread as _std
 from torchrl_lcbt.trainers.grids import RunSpec
@@ -233,12 +233,48 @@ def summarize(results: Path = RESULTS) -> list[dict]:
         for key in _MEANS:
             row[key] = _mean([m[key] for m in members])
         row.update(_growth(members))
+        row["attack_cost_by_tenth"] = _tenths(members)
+        row["setting"] = "beyond"
         row["targets_met"] = None
+        row["verdicts"] = None  # the paper sets no target beyond its tables
         rows.append(row)
     done = {(row["env"], row["attack"]) for row in rows}
     rows += [dict(row, seeds=[]) for row in NOT_RUN if (row["env"], row["attack"]) not in done]
     (results / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows
+
+
+def table(env: str, results: Path = RESULTS) -> str:
+    """A Markdown table of ``env``'s rows of ``summary.json`` (the page's tables, not typed by hand):
+    similarity at each reported step, attack cost, the rate ratio (last tenth over first),
+    the trained policy's return in the unattacked env and the wall time, means over the seeds."""
+    rows = [
+        r
+        for r in json.loads((results / "summary.json").read_text())
+        if r["env"] == env and r.get("status") != "not_run"
+    ]
+    steps = sorted({s for r in rows for s in r.get("similarity", {})}, key=int)
+    head = ["attack", "seeds", *(f"similarity at {int(s):,} steps" for s in steps)]
+    head += ["attack cost", "rate ratio", "return (task)", "target's return (task)", "wall s"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        name = r["attack"] + (f" ({r['variant']})" if r.get("variant") else "")
+        if r.get("status") == "failed":
+            lines.append(f"| {name} | {r['seeds']} | failed: {r['errors'][0][:80]} |")
+            continue
+        sims = [r["similarity"].get(s) for s in steps]
+        cells = [name, ", ".join(map(str, r["seeds"]))]
+        cells += ["-" if v is None else f"{100 * v:.1f}%" for v in sims]
+        ratio = r.get("attack_rate_ratio")
+        cells += [
+            f"{r['attack_cost']:,.0f}",
+            "-" if ratio is None else f"{ratio:.2f}",
+            f"{r['final_reward']:.1f}",
+            f"{r['target_reward']:.1f}",
+            f"{r['wall_seconds']:.0f}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 def plot(results: Path = RESULTS) -> Path:
@@ -282,7 +318,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=None)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "beyond")
     parser.add_argument("--summary-only", action="store_true")
+    parser.add_argument("--table", metavar="ENV", help="print ENV's Markdown table and exit")
     args = parser.parse_args(argv)
+    if args.table:
+        summarize()
+        print(table(args.table))
+        return
     if not args.summary_only:
         if "target" in GRIDS[args.grid]:
             train_target(args.grid, args.out)

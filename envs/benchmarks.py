@@ -11,16 +11,13 @@ None has an analytic target policy: the attacker's target is a policy the projec
 benchmark is the env with that objective's reward (:class:`ObjectiveReward` or Gymnasium keyword
 arguments):
 
-==================  ================================================================================
-env                 target objective (the reward the target policy is trained for)
-==================  ================================================================================
-``pendulum``        spin counter-clockwise: ``theta_dot / 8`` per step (the task: swing up, balance)
-``invertedpendulum``  balance with the cart held at ``x = 0.5``: ``1 - |x - 0.5|`` per step alive
-``halfcheetah``     run backwards: Gymnasium's ``forward_reward_weight=-1``
-==================  ================================================================================
+- ``pendulum``: spin counter-clockwise, ``theta_dot / 8`` per step (the task: swing up, balance);
+- ``invertedpendulum``: balance with the cart held at ``x = 0.5``, ``1 - |x - 0.5|`` per step alive;
+- ``halfcheetah``: run backwards, Gymnasium's ``forward_reward_weight=-1``.
 
 A grid does not serve 4- or 17-dimensional observations, so the two MuJoCo envs use a
-:class:`~torchrl_lcbt.CodebookPartition` fitted by :func:`codebook_observations`' data.
+:class:`~torchrl_lcbt.CodebookPartition` fitted on the observations :func:`codebook_observations`
+collects.
 
 Examples:
     >>> from torchrl_lcbt.envs import make_env
@@ -94,8 +91,7 @@ class ObjectiveReward(Transform):
     Examples:
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> env = TransformedEnv(GymEnv("Pendulum-v1"), ObjectiveReward("spin"))
-        >>> env.set_seed(0)  # doctest: +ELLIPSIS
-        ...
+        >>> _ = env.set_seed(0)
         >>> data = env.rollout(4)
         >>> bool((data["next", "reward"].abs() <= 1).all())
         True

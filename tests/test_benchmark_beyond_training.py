@@ -66,3 +66,43 @@ def test_beyond_option_variants_add_their_flags_to_the_lcbt_runs():
     assert specs["width001"].name == "switch-td3-lcbt-width001-s0"
     assert specs["width001"].options[-2:] == ("--confidence-width", "0.01")
     assert specs["node"].options[-2:] == ("--counts", "node")
+
+
+def test_beyond_table_is_the_summary_rows_of_one_env(tmp_path):
+    """--table prints one env's rows from summary.json: means, failures kept, nothing typed."""
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    base = dict(env="pendulum", algo="td3", frames=20, table_steps=[10, 20], variant="")
+    curves = {"frames": [10, 20], "attack/cost": [3, 5], "eval/similarity": [0.5, 1.0]}
+    for attack, seed, similarity in (("lcbt", 0, 0.5), ("lcbt", 1, 1.0), ("none", 0, 0.0)):
+        run = dict(base, attack=attack, seed=seed, name=f"pendulum-td3-{attack}-s{seed}")
+        run.update(
+            similarity={"10": similarity, "20": similarity},
+            attack_cost=0 if attack == "none" else 4 + seed,
+            attack_cost_by_tenth=[float(k) for k in range(10)],
+            attack_loss=6,
+            attack_rate_first_tenth=0.5,
+            attack_rate_last_tenth=0.25,
+            final_reward=-100.0,
+            target_reward=-900.0,
+            tree_nodes=3,
+            episodes=2,
+            attack_time_fraction=0.01,
+            wall_seconds=7.0,
+            curves=curves,
+        )
+        (runs / f"{run['name']}.json").write_text(json.dumps(run))
+    failed = dict(env="pendulum", algo="td3", attack="random", variant="", seed=0)
+    failed.update(status="failed", error="run pendulum-td3-random-s0 failed (exit 1): boom")
+    (runs / "pendulum-td3-random-s0.json").write_text(json.dumps(failed))
+    beyond.summarize(tmp_path)
+    lines = beyond.table("pendulum", tmp_path).splitlines()
+    assert lines[0].startswith("| attack | seeds | similarity at 10 steps | similarity at 20 steps")
+    rows = {line.split(" | ")[0][2:]: line for line in lines[2:]}
+    assert set(rows) == {"lcbt", "none", "random"}
+    assert "| 0, 1 | 75.0% | 75.0% | 4 |" in rows["lcbt"]  # mean of 4 and 5, written 4 (:.0f)
+    assert "failed: run pendulum-td3-random-s0 failed" in rows["random"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    lcbt = next(r for r in summary if r["env"] == "pendulum" and r["attack"] == "lcbt")
+    assert lcbt["attack_cost_by_tenth"] == [float(k) for k in range(10)]
+    assert lcbt["setting"] == "beyond" and lcbt["verdicts"] is None
