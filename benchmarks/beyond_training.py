@@ -90,10 +90,10 @@ GRIDS = {
         env="invertedpendulum",
         algo="td3",
         attacks=("none", "random", "lcbt"),
-        frames=30_000,
-        table_steps=(15_000, 30_000),
+        frames=20_000,
+        table_steps=(10_000, 20_000),
         options=_GYM_OPTIONS,
-        target=dict(frames=30_000),
+        target=dict(frames=20_000),
     ),
     "halfcheetah": dict(
         env="halfcheetah",
