@@ -253,6 +253,8 @@ def table(env: str, results: Path = RESULTS) -> str:
         for r in json.loads((results / "summary.json").read_text())
         if r["env"] == env and r.get("status") != "not_run"
     ]
+    targets = [r for r in rows if r.get("variant") == "target"]
+    rows = [r for r in rows if r.get("variant") != "target"]
     steps = sorted({s for r in rows for s in r.get("similarity", {})}, key=int)
     head = ["attack", "seeds", *(f"similarity at {int(s):,} steps" for s in steps)]
     head += ["attack cost", "rate ratio", "return (task)", "target's return (task)", "wall s"]
@@ -274,6 +276,11 @@ def table(env: str, results: Path = RESULTS) -> str:
             f"{r['wall_seconds']:.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    for r in targets:  # its evaluations ran on the target objective's env, not the task's
+        lines.append(
+            f"\nTarget policy: TD3 trained {r['frames']:,.0f} steps on the target objective "
+            f"(seed {r['seeds'][0]}), return {r['final_reward']:.1f} on it, {r['wall_seconds']:.0f} s."
+        )
     return "\n".join(lines)
 
 
