@@ -62,6 +62,23 @@ _GYM_OPTIONS = (
     "5000",
 )
 
+_FUJIMOTO_TD3_INVERTEDPENDULUM = (
+    "--batch-size",
+    "256",
+    "--actor-lr",
+    "3e-4",
+    "--critic-lr",
+    "3e-4",
+    "--expl-noise",
+    "0.3",
+    "--expl-noise-decay",
+    "0",
+    "--policy-noise",
+    "0.6",
+    "--noise-clip",
+    "1.5",
+)
+
 GRIDS = {
     # The hard case: TD3 for 1e4 steps at 0.1 updates per step (the budget is what 2 cores
     # shared with other work allow: ~0.15 s per update measured here), the five attacks.
@@ -86,13 +103,16 @@ GRIDS = {
         options=_GYM_OPTIONS,
         target=dict(frames=20_000),
     ),
+    # InvertedPendulum with Fujimoto's TD3 scales (noise as fractions of the action bound 3,
+    # batch 256, lr 3e-4): with the paper's TD3 settings the target policy did not learn to
+    # balance in 2e4 steps (run invertedpendulum-td3-none-target-authors-s0).
     "invertedpendulum": dict(
         env="invertedpendulum",
         algo="td3",
         attacks=("none", "random", "lcbt"),
         frames=20_000,
         table_steps=(10_000, 20_000),
-        options=_GYM_OPTIONS,
+        options=_GYM_OPTIONS + _FUJIMOTO_TD3_INVERTEDPENDULUM,
         target=dict(frames=20_000),
     ),
     "halfcheetah": dict(

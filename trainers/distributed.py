@@ -14,7 +14,7 @@ import dataclasses
 
 import torch
 from torchrl.collectors import BaseCollector
-from torchrl.data import TensorDictReplayBuffer
+from torchrl.data import ReplayBuffer
 from torchrl.envs import TransformedEnv
 from torchrl.objectives import SoftUpdate
 from torchrl_lcbt.envs import settings
@@ -67,7 +67,7 @@ def train_with_learner(
     config: Config,
     agent: Agent,
     collector: BaseCollector,
-    replay_buffer: TensorDictReplayBuffer,
+    replay_buffer: ReplayBuffer,
     learner: AttackLearner | None,
     *,
     push_every: int = 1,
