@@ -34,6 +34,16 @@ def _spin_target(obs: torch.Tensor) -> torch.Tensor:
     return torch.full((*obs.shape[:-1], 1), 2.0)
 
 
+def _replay(actions: torch.Tensor):
+    """A policy that plays ``actions`` in order (TorchRL reads a one-argument ``tensordict``)."""
+    steps = iter(actions)
+
+    def policy(tensordict):
+        return tensordict.set("action", next(steps))
+
+    return policy
+
+
 @pytest.fixture(autouse=True)
 def _no_network(monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "disabled")
@@ -157,8 +167,7 @@ def test_mujoco_benchmarks_observe_in_float32_and_the_cheetah_target_runs_backwa
     rewards = []
     for constrained in (False, True):
         env = make_env("halfcheetah", constrained=constrained, seed=0)
-        step = iter(actions)
-        data = env.rollout(20, lambda td, step=step: td.set("action", next(step)))
+        data = env.rollout(20, _replay(actions))
         rewards.append(data["next", "reward"].squeeze(-1).double())
     control = 0.1 * actions.double().pow(2).sum(-1)
     assert torch.allclose(rewards[0] + rewards[1], -2 * control, atol=1e-5)
