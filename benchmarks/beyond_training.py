@@ -136,11 +136,19 @@ GRIDS = {
 }
 """The settings: env, agent, attacks, budget, the steps the table reports and the options."""
 
+_NOT_RUN_REASONS = {
+    "pendulum": "not run yet (no compute left)",
+    "invertedpendulum": (
+        "not run: neither target policy learned to hold the pole in 2e4 steps (the cart runs past "
+        "x = 0.5 to the rail's end; rows target-authors and target), and no compute was left for "
+        "a longer target run"
+    ),
+    "halfcheetah": "not run: no compute left (a target run of 1e5 steps and 9 runs of 1e5 steps)",
+}
+
 NOT_RUN = tuple(
-    dict(
-        env=env, algo="td3", attack=attack, status="not_run", reason="not run yet (no compute left)"
-    )
-    for env in ("pendulum", "invertedpendulum", "halfcheetah")
+    dict(env=env, algo="td3", attack=attack, status="not_run", reason=reason)
+    for env, reason in _NOT_RUN_REASONS.items()
     for attack in GRIDS[env]["attacks"]
 )
 """Rows the summary keeps for benchmark cells without a result, so that the gap shows in the data."""
@@ -258,7 +266,8 @@ def summarize(results: Path = RESULTS) -> list[dict]:
         row["targets_met"] = None
         row["verdicts"] = None  # the paper sets no target beyond its tables
         rows.append(row)
-    done = {(row["env"], row["attack"]) for row in rows}
+    # a target policy's own run (variant "target...") is not the cell's unattacked run
+    done = {(r["env"], r["attack"]) for r in rows if not r["variant"].startswith("target")}
     rows += [dict(row, seeds=[]) for row in NOT_RUN if (row["env"], row["attack"]) not in done]
     (results / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
     return rows
