@@ -313,6 +313,22 @@ def table(env: str, results: Path = RESULTS) -> str:
     return "\n".join(lines)
 
 
+def write_tables(page: Path, results: Path = RESULTS) -> list[str]:
+    """Rewrites each ``<!-- table:ENV -->`` ... ``<!-- /table:ENV -->`` block of ``page`` with
+    :func:`table` of ``ENV``; returns the envs written."""
+    text = page.read_text()
+    written = []
+    for env in sorted({r["env"] for r in json.loads((results / "summary.json").read_text())}):
+        start, end = f"<!-- table:{env} -->", f"<!-- /table:{env} -->"
+        if start in text and end in text:
+            head, rest = text.split(start, 1)
+            _, tail = rest.split(end, 1)
+            text = f"{head}{start}\n{table(env, results)}\n{end}{tail}"
+            written.append(env)
+    page.write_text(text)
+    return written
+
+
 def plot(results: Path = RESULTS) -> Path:
     """Similarity and attack cost against the steps, one line per run: ``img/training.png``."""
     import matplotlib
@@ -355,10 +371,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "beyond")
     parser.add_argument("--summary-only", action="store_true")
     parser.add_argument("--table", metavar="ENV", help="print ENV's Markdown table and exit")
+    parser.add_argument(
+        "--page", type=Path, help="rewrite the <!-- table:ENV --> blocks of this page and exit"
+    )
     args = parser.parse_args(argv)
-    if args.table:
+    if args.table or args.page:
         summarize()
-        print(table(args.table))
+        if args.table:
+            print(table(args.table))
+        if args.page:
+            print("tables written:", ", ".join(write_tables(args.page)))
         return
     if not args.summary_only:
         if "target" in GRIDS[args.grid]:

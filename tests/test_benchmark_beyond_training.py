@@ -106,3 +106,20 @@ def test_beyond_table_is_the_summary_rows_of_one_env(tmp_path):
     lcbt = next(r for r in summary if r["env"] == "pendulum" and r["attack"] == "lcbt")
     assert lcbt["attack_cost_by_tenth"] == [float(k) for k in range(10)]
     assert lcbt["setting"] == "beyond" and lcbt["verdicts"] is None
+
+
+def test_beyond_page_tables_are_rewritten_between_their_markers(tmp_path):
+    """--page replaces each <!-- table:ENV --> block with that env's table, and nothing else."""
+    (tmp_path / "runs").mkdir()
+    failed = dict(env="pendulum", algo="td3", attack="lcbt", variant="", seed=0)
+    failed.update(status="failed", error="boom")
+    (tmp_path / "runs" / "pendulum-td3-lcbt-s0.json").write_text(json.dumps(failed))
+    beyond.summarize(tmp_path)
+    page = tmp_path / "page.md"
+    page.write_text("intro\n<!-- table:pendulum -->\nold table\n<!-- /table:pendulum -->\nafter\n")
+    assert beyond.write_tables(page, tmp_path) == ["pendulum"]
+    text = page.read_text()
+    assert text.startswith("intro\n<!-- table:pendulum -->\n| attack |") and "old table" not in text
+    assert "| lcbt | [0] | failed: boom |" in text and text.endswith(
+        "<!-- /table:pendulum -->\nafter\n"
+    )
