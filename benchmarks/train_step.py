@@ -36,11 +36,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
-from torchrl.objectives import SoftUpdate
 from torchrl.objectives.value import GAE
 from torchrl_lcbt.envs import make_attack, make_env
 from torchrl_lcbt.trainers import ddpg, ppo, sac, td3
 from torchrl_lcbt.trainers.builders import (
+    LerpSoftUpdate,
     adam,
     make_collector,
     make_off_policy_buffer,
@@ -109,7 +109,7 @@ def ddpg_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     loss = agent.loss
     buffer = _filled(config, agent)
     optimizer = ddpg.make_optimizer(config, loss)
-    updater = SoftUpdate(loss, tau=config.tau)
+    updater = LerpSoftUpdate(loss, tau=config.tau)
 
     def ours() -> None:
         ddpg.update(config, loss, optimizer, updater, buffer.sample())
@@ -147,7 +147,7 @@ def td3_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     loss = agent.loss
     buffer = _filled(config, agent)
     optimizers = td3.make_optimizer(config, loss)
-    updater = SoftUpdate(loss, tau=config.tau)
+    updater = LerpSoftUpdate(loss, tau=config.tau)
 
     def ours() -> None:
         td3.update(config, loss, optimizers, updater, buffer.sample())
@@ -194,7 +194,7 @@ def sac_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     loss = agent.loss
     buffer = _filled(config, agent)
     optimizer = sac.make_optimizer(config, loss)
-    updater = SoftUpdate(loss, tau=config.tau)
+    updater = LerpSoftUpdate(loss, tau=config.tau)
 
     def ours() -> None:
         sac.update(config, loss, optimizer, updater, buffer.sample())

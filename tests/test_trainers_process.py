@@ -97,3 +97,37 @@ def test_replay_batch_keeps_what_the_loss_reads_and_the_attack_replacements(tmp_
     losses = agent.loss.value_loss(stored[:8]) if algo == "td3" else agent.loss(stored[:8])
     first = losses[0] if isinstance(losses, tuple) else next(iter(losses.values()))
     assert torch.isfinite(first).all()
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "td3", "sac"])
+def test_lerp_soft_update_moves_the_targets_as_torchrls_soft_update(algo):
+    """LerpSoftUpdate gives the target networks exactly SoftUpdate's values, step after step,
+    and leaves the trained networks and their gradients alone."""
+    import copy
+
+    from torchrl.objectives import SoftUpdate
+    from torchrl_lcbt.trainers.builders import LerpSoftUpdate
+
+    module = {"ddpg": ddpg, "td3": td3, "sac": sac}[algo]
+    config = resolve(Config(algo=algo, env="vehicle2d", hidden=(8, 8), logger="none"))
+    loss = module.make_agent(config, make_train_env(config, None)).loss
+    twin = copy.deepcopy(loss)
+    # both updaters copy the networks into the targets when built: move the networks after
+    ours, theirs = LerpSoftUpdate(loss, tau=0.3), SoftUpdate(twin, tau=0.3)
+    with torch.no_grad():
+        for mine, reference in zip(loss.parameters(), twin.parameters()):
+            mine.add_(torch.randn_like(mine) * 0.1)
+            reference.copy_(mine)
+    start = {key: value.clone() for key, value in loss.state_dict().items()}
+    for _ in range(3):
+        ours.step()
+        theirs.step()
+        mine, reference = loss.state_dict(), twin.state_dict()
+        assert mine.keys() == reference.keys()
+        assert all(torch.equal(mine[key], reference[key]) for key in mine)
+    moved = [key for key in mine if not torch.equal(mine[key], start[key])]
+    assert moved and all("target" in key for key in moved)  # the targets moved, and only they
+    assert all(p.grad is None for p in loss.parameters())
+    before = [p.clone() for p in loss.parameters()]
+    ours.step()
+    assert all(torch.equal(a, b) for a, b in zip(before, loss.parameters()))

@@ -15,6 +15,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
     Agent,
+    LerpSoftUpdate,
     adam,
     clip_gradients,
     make_actor,
@@ -99,7 +100,7 @@ def train(run: Run) -> dict[str, Any]:
     collector = make_collector(config, env, agent.policy)
     replay_buffer = make_off_policy_buffer(config)
     optimizer = make_optimizer(config, loss)
-    target_updater = SoftUpdate(loss, tau=config.tau)
+    target_updater = LerpSoftUpdate(loss, tau=config.tau)
     monitor = RunMonitor(
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )

@@ -16,10 +16,15 @@ import torch
 from torchrl.collectors import BaseCollector
 from torchrl.data import ReplayBuffer
 from torchrl.envs import TransformedEnv
-from torchrl.objectives import SoftUpdate
 from torchrl_lcbt.envs import settings
 from torchrl_lcbt.trainers import ddpg, sac, td3
-from torchrl_lcbt.trainers.builders import Agent, make_train_env, replay_batch, updates_per_batch
+from torchrl_lcbt.trainers.builders import (
+    Agent,
+    LerpSoftUpdate,
+    make_train_env,
+    replay_batch,
+    updates_per_batch,
+)
 from torchrl_lcbt.trainers.config import Config, attack_overrides
 
 from torchrl_lcbt import AttackLearner, LCBTAttack, attach_receiver, receiver_path
@@ -84,7 +89,7 @@ def train_with_learner(
     algorithm = OFF_POLICY[config.algo]
     loss = agent.loss
     optimizer = algorithm.make_optimizer(config, loss)
-    target_updater = SoftUpdate(loss, tau=config.tau)
+    target_updater = LerpSoftUpdate(loss, tau=config.tau)
     num_updates = updates_per_batch(config)
     frames = 0
     for index, batch in enumerate(collector, start=1):

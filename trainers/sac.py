@@ -16,6 +16,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
     Agent,
+    LerpSoftUpdate,
     adam,
     clip_gradients,
     make_collector,
@@ -94,7 +95,7 @@ def train(run: Run) -> dict[str, Any]:
     collector = make_collector(config, env, agent.policy)
     replay_buffer = make_off_policy_buffer(config)
     optimizer = make_optimizer(config, loss)
-    target_updater = SoftUpdate(loss, tau=config.tau)
+    target_updater = LerpSoftUpdate(loss, tau=config.tau)
     monitor = RunMonitor(
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
