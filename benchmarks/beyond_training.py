@@ -275,8 +275,9 @@ def summarize(results: Path = RESULTS) -> list[dict]:
 
 def table(env: str, results: Path = RESULTS) -> str:
     """A Markdown table of ``env``'s rows of ``summary.json`` (the page's tables, not typed by hand):
-    similarity at each reported step, attack cost, the rate ratio (last tenth over first),
-    the trained policy's return in the unattacked env and the wall time, means over the seeds."""
+    similarity at each reported step (mean ± sample standard deviation over the seeds), attack
+    cost, the rate ratio (last tenth over first), the trained policy's return in the unattacked
+    env and the wall time, means over the seeds."""
     rows = [
         r
         for r in json.loads((results / "summary.json").read_text())
@@ -293,9 +294,13 @@ def table(env: str, results: Path = RESULTS) -> str:
         if r.get("status") == "failed":
             lines.append(f"| {name} | {r['seeds']} | failed: {r['errors'][0][:80]} |")
             continue
-        sims = [r["similarity"].get(s) for s in steps]
         cells = [name, ", ".join(map(str, r["seeds"]))]
-        cells += ["-" if v is None else f"{100 * v:.1f}%" for v in sims]
+        for step in steps:
+            value, spread = r["similarity"].get(step), r["similarity_std"].get(step)
+            text = "-" if value is None else f"{100 * value:.1f}%"
+            if value is not None and spread is not None and len(r["seeds"]) > 1:
+                text += f" ± {100 * spread:.1f}"
+            cells.append(text)
         ratio = r.get("attack_rate_ratio")
         cells += [
             f"{r['attack_cost']:,.0f}",

@@ -100,7 +100,9 @@ def test_beyond_table_is_the_summary_rows_of_one_env(tmp_path):
     assert lines[0].startswith("| attack | seeds | similarity at 10 steps | similarity at 20 steps")
     rows = {line.split(" | ")[0][2:]: line for line in lines[2:]}
     assert set(rows) == {"lcbt", "none", "random"}
-    assert "| 0, 1 | 75.0% | 75.0% | 4 |" in rows["lcbt"]  # mean of 4 and 5, written 4 (:.0f)
+    # mean ± sample std of 50% and 100%; cost: mean of 4 and 5, written 4 (:.0f)
+    assert "| 0, 1 | 75.0% ± 35.4 | 75.0% ± 35.4 | 4 |" in rows["lcbt"]
+    assert "| 0 | 0.0% | 0.0% | 0 |" in rows["none"]  # one seed: no spread
     assert "failed: run pendulum-td3-random-s0 failed" in rows["random"]
     summary = json.loads((tmp_path / "summary.json").read_text())
     lcbt = next(r for r in summary if r["env"] == "pendulum" and r["attack"] == "lcbt")
