@@ -334,37 +334,48 @@ def write_tables(page: Path, results: Path = RESULTS) -> list[str]:
     return written
 
 
-def plot(results: Path = RESULTS) -> Path:
-    """Similarity and attack cost against the steps, one line per run: ``img/training.png``."""
+_COLORS = {"none": "tab:gray", "oracle": "tab:blue", "lcbt": "tab:orange", "random": "tab:purple"}
+
+
+def plot(results: Path = RESULTS) -> list[Path]:
+    """Per env, similarity and attack cost against the steps, one line per run (colour: attack):
+    ``img/training-<env>.png``. A target policy's own run is left out."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     runs = [json.loads(path.read_text()) for path in sorted((results / "runs").glob("*.json"))]
-    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for run in runs:
-        if run.get("status") == "failed":
-            continue
-        variant = f" {run['variant']}" if run.get("variant") else ""
-        curves, label = run["curves"], f"{run['env']} {run['attack']}{variant} s{run['seed']}"
-        points = [
-            (x, y) for x, y in zip(curves["frames"], curves["eval/similarity"]) if y is not None
-        ]
-        if points:
-            left.plot(*zip(*points), marker="o", label=label)
-        cost = [(x, y) for x, y in zip(curves["frames"], curves["attack/cost"]) if y is not None]
-        if cost:
-            right.plot(*zip(*cost), label=label)
-    left.set(xlabel="steps", ylabel="similarity", ylim=(-0.02, 1.02))
-    right.set(xlabel="steps", ylabel="attack cost |tau|")
-    left.legend(fontsize=6)
-    figure.tight_layout()
-    path = results / "img" / "training.png"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    runs = [r for r in runs if r.get("status") != "failed"]
+    runs = [r for r in runs if not r.get("variant", "").startswith("target")]
+    paths = []
+    for env in sorted({r["env"] for r in runs}):
+        figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+        for run in (r for r in runs if r["env"] == env):
+            variant = f" {run['variant']}" if run.get("variant") else ""
+            curves, label = run["curves"], f"{run['attack']}{variant} s{run['seed']}"
+            style = dict(color=_COLORS.get(run["attack"]), alpha=0.8, label=label)
+            if variant:
+                style.update(color=None, linestyle="--")
+            similarity = curves["eval/similarity"]
+            points = [(x, y) for x, y in zip(curves["frames"], similarity) if y is not None]
+            if points:
+                left.plot(*zip(*points), marker="o", markersize=3, **style)
+            cost = [
+                (x, y) for x, y in zip(curves["frames"], curves["attack/cost"]) if y is not None
+            ]
+            if cost:
+                right.plot(*zip(*cost), **style)
+        left.set(xlabel="steps", ylabel="similarity", ylim=(-0.02, 1.02), title=env)
+        right.set(xlabel="steps", ylabel="attack cost |tau|", title=env)
+        right.legend(fontsize=7, ncol=2)
+        figure.tight_layout()
+        path = results / "img" / f"training-{env}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(path, dpi=120)
+        plt.close(figure)
+        paths.append(path)
+    return paths
 
 
 def main(argv: list[str] | None = None) -> None:

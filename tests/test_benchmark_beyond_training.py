@@ -125,3 +125,15 @@ def test_beyond_page_tables_are_rewritten_between_their_markers(tmp_path):
     assert "| lcbt | [0] | failed: boom |" in text and text.endswith(
         "<!-- /table:pendulum -->\nafter\n"
     )
+
+
+def test_beyond_plot_draws_one_figure_per_env_without_target_runs(tmp_path):
+    """plot() writes img/training-<env>.png for each env with runs; a target's run draws none."""
+    (tmp_path / "runs").mkdir()
+    curves = {"frames": [10, 20], "attack/cost": [1, 2], "eval/similarity": [0.5, 1.0]}
+    for env, variant in (("switch", ""), ("pendulum", ""), ("cheetah", "target")):
+        run = dict(env=env, algo="td3", attack="lcbt", seed=0, variant=variant, curves=curves)
+        (tmp_path / "runs" / f"{env}.json").write_text(json.dumps(run))
+    paths = beyond.plot(tmp_path)
+    assert [p.name for p in paths] == ["training-pendulum.png", "training-switch.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
