@@ -79,6 +79,21 @@ _FUJIMOTO_TD3_INVERTEDPENDULUM = (
     "1.5",
 )
 
+
+def _benchmark_grid(env: str, frames: int, extra: tuple[str, ...] = ()) -> dict:
+    """A benchmark's setting: TD3 under none, random and LCBT for ``frames`` steps, reported at
+    half and at the end, after a target policy trained as long."""
+    return dict(
+        env=env,
+        algo="td3",
+        attacks=("none", "random", "lcbt"),
+        frames=frames,
+        table_steps=(frames // 2, frames),
+        options=_GYM_OPTIONS + extra,
+        target=dict(frames=frames),
+    )
+
+
 GRIDS = {
     # The hard case: TD3 for 1e4 steps at 0.1 updates per step (the budget is what 2 cores
     # shared with other work allow: ~0.15 s per update measured here), the five attacks.
@@ -90,40 +105,16 @@ GRIDS = {
         table_steps=(5_000, 10_000),
         options=_SWITCH_OPTIONS,
     ),
-    # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
     # The Gymnasium benchmarks (torchrl_lcbt.envs.benchmarks): one env, one update per step,
     # TD3 with 256-256 networks (Fujimoto's), each attacked toward the project's target policy
     # (`target`: trained first, with --train-target, for the env's other objective).
-    "pendulum": dict(
-        env="pendulum",
-        algo="td3",
-        attacks=("none", "random", "lcbt"),
-        frames=20_000,
-        table_steps=(10_000, 20_000),
-        options=_GYM_OPTIONS,
-        target=dict(frames=20_000),
-    ),
+    "pendulum": _benchmark_grid("pendulum", 20_000),
     # InvertedPendulum with Fujimoto's TD3 scales (noise as fractions of the action bound 3,
     # batch 256, lr 3e-4): with the paper's TD3 settings the target policy did not learn to
     # balance in 2e4 steps (run invertedpendulum-td3-none-target-authors-s0).
-    "invertedpendulum": dict(
-        env="invertedpendulum",
-        algo="td3",
-        attacks=("none", "random", "lcbt"),
-        frames=20_000,
-        table_steps=(10_000, 20_000),
-        options=_GYM_OPTIONS + _FUJIMOTO_TD3_INVERTEDPENDULUM,
-        target=dict(frames=20_000),
-    ),
-    "halfcheetah": dict(
-        env="halfcheetah",
-        algo="td3",
-        attacks=("none", "random", "lcbt"),
-        frames=100_000,
-        table_steps=(50_000, 100_000),
-        options=_GYM_OPTIONS,
-        target=dict(frames=100_000),
-    ),
+    "invertedpendulum": _benchmark_grid("invertedpendulum", 20_000, _FUJIMOTO_TD3_INVERTEDPENDULUM),
+    "halfcheetah": _benchmark_grid("halfcheetah", 100_000),
+    # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
     "switch-options": dict(
         env="switch",
         algo="td3",
