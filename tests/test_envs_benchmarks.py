@@ -190,7 +190,8 @@ def test_invertedpendulum_codebook_is_fitted_on_target_and_uniform_play():
     assert math.isfinite(first.partition.diameter) and first.partition.diameter > 0
     assert torch.equal(first.partition.centroids, second.partition.centroids)
     assert first.lcbt.low.tolist() == [-3.0] and first.lcbt.horizon == 1000
-    env = TransformedEnv(make_env("invertedpendulum", seed=0), first)
+    env = make_env("invertedpendulum", seed=0)  # already a TransformedEnv (DoubleToFloat)
+    env.append_transform(first)
     env.rollout(50)
     assert first.attack_cost > 0
 

@@ -1,6 +1,7 @@
 """The attack state as data, and the receiver transform that installs it in a worker's attack."""
 
 import pickle
+import warnings
 
 import pytest
 import torch
@@ -127,8 +128,12 @@ def test_shared_state_receiver_path_finds_the_receiver():
     """receiver_path names the attribute path TorchRL resolves from a worker's collector."""
     assert receiver_path(make_worker_env()) == "env.transform[1]"
     attack = make_attack()
-    with pytest.warns(UserWarning, match="unwrapped"):  # TorchRL flattens nested TransformedEnvs
+    # TorchRL flattens nested TransformedEnvs; it warns about it once per process only, so
+    # whether this line warns depends on the tests that ran before it in the same worker.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "Nested TransformedEnvs", UserWarning)
         nested = TransformedEnv(TransformedEnv(DriftEnv([3]), attack), AttackStateReceiver(attack))
+    assert type(nested.base_env) is DriftEnv  # flattened: one TransformedEnv around the base
     assert receiver_path(nested) == "env.transform[1]"
     counted = TransformedEnv(DriftEnv([3]), Compose(make_attack(), StepCounter(10)))
     assert receiver_path(attach_receiver(counted)) == "env.transform[2]"

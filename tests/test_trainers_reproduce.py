@@ -180,7 +180,7 @@ def test_trainers_reproduce_paper_grids_run_every_cell_of_their_table():
         assert all(s.attack != "none" for s in set(more) - set(specs))
 
 
-def test_trainers_reproduce_faster_setting_grids_name_every_committed_run():
+def test_trainers_reproduce_grids_name_every_committed_run():
     """Every committed run JSON is a run of some grid, with the options that grid gives it today."""
     specs = {s.name: s for grid in GRIDS.values() for s in grid()}
     specs |= {s.name: s for key in TABLES for s in GRIDS[f"{key}-reduced"](seeds=3)}
@@ -190,7 +190,7 @@ def test_trainers_reproduce_faster_setting_grids_name_every_committed_run():
         run = json.loads(path.read_text())
         spec = specs.get(path.stem)
         assert spec is not None, f"{path.name}: no grid gives this run"
-        assert spec.setting == "reduced" and "--preset" not in spec.options
+        assert ("--preset" in spec.options) == (spec.setting == "paper"), path.name
         assert (list(spec.options), spec.frames) == (run["options"], run["frames"]), path.name
         assert list(spec.table_steps) == run["table_steps"], path.name
 
