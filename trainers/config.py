@@ -276,15 +276,6 @@ ATTACK_FIELDS = (
 )
 """Config fields forwarded to ``torchrl_lcbt.envs.settings.make_attack`` as overrides when set."""
 
-_TOTAL_FRAMES = {
-    "slider": 300_000,
-    "vehicle2d": 1_000_000,
-    "vehicle5d": 1_000_000,
-    "switch": 50_000,
-    "pendulum": 20_000,
-    "invertedpendulum": 50_000,
-    "halfcheetah": 300_000,
-}
 _TD3_RANDOM_FRAMES = {
     "slider": 2000,
     "vehicle2d": 2000,
@@ -404,7 +395,10 @@ def resolve(config: Config) -> Config:
     off_policy = algo != "ppo"
     preset = _PRESETS[config.preset]["off_policy" if off_policy else "ppo"]
     frames_per_batch = _default(config.frames_per_batch, preset["frames_per_batch"])
-    frames = config.frames if config.frames is not None else _TOTAL_FRAMES[env]
+    from torchrl_lcbt.envs.settings import get_settings
+
+    # default: the env's total steps (the paper's, docs/algorithm.md; its own beyond the paper)
+    frames = config.frames if config.frames is not None else get_settings(env).total_steps
     if config.init_random_frames is not None:
         random_frames = config.init_random_frames
     else:
