@@ -119,10 +119,84 @@ def action(parts, greedy_distance, distance, move_sq, half_b, root, radius, diag
 
 
 # Relative margins within which a verdict is left to the torch computation: the greedy distance
-# (float64, a few ulps from torch's reduction) against the ball's radius, and the distance to
-# the target (torch reduces in the action's dtype, within a few of its ulps) against r_a.
+# and the state's distance (float64, a few ulps from torch's reductions) against the ball's
+# radius, and the distance to the target (torch reduces in the action's dtype, within a few of
+# its ulps) against r_a.
 BRANCH_SLACK = 1e-9
 VERDICT_SLACK = 1e-4
+# A bound on the relative difference between two float64 evaluations of a sum of ``d`` terms in
+# any order (``d u`` each, ``u = 2^-53``), per term: ``ROUNDING * (d + 4)`` covers torch's and
+# this module's reductions with room to spare.
+ROUNDING = 4.0 * 2.0**-53
+# A float32 ulp, relative: the casts of a target that differs from torch's by a bound may round
+# to different neighbours, one ulp of each cast apart at most.
+CAST_SLACK = 2.0**-23
+
+
+@njit(**_OPTIONS)
+def _crossing(observation, row, center, ball_radius, eps):
+    """The sphere crossing of a near row as :func:`discriminant` and :func:`action` compute it
+    from torch's reductions, here from this module's: ``(crossing, bound)``, ``bound`` a bound on
+    its difference from torch's value (``-1.0``: this row is left to torch).
+
+    The policy's inputs differ from torch's only by the rounding of the reductions (the
+    elementwise parts are the same IEEE operations): ``half_b`` by ``2 eps sum|v_i w_i|``,
+    ``move_sq`` by ``2 eps move_sq``, the distance by ``2 eps distance`` (and torch's square root
+    by an ulp). The bound carries those through the discriminant (``|sqrt(x) - sqrt(y)| <=
+    sqrt(|x - y|)``; the clamps are 1-Lipschitz), the root and the quotient.
+    """
+    dim = observation.shape[1]
+    squared_v = 0.0
+    half_b = 0.0
+    magnitude = 0.0
+    move_sq = 0.0
+    for axis in range(dim):
+        offset = np.float64(observation[row, axis]) - center
+        move = (offset - _clamp(offset, -1.0, 1.0)) - offset
+        squared_v += offset * offset
+        half_b += offset * move
+        magnitude += abs(offset * move)
+        move_sq += move * move
+    distance = np.sqrt(squared_v)
+    if not distance >= ball_radius * (1.0 + BRANCH_SLACK):
+        return 0.0, -1.0  # inside the ball or near its sphere: the radial branch, or either
+    squared = _clamp_min(move_sq, 1e-24)
+    radius_sq = ball_radius**2
+    const = distance * distance - radius_sq
+    square = _clamp_min(half_b * half_b - squared * const, 0.0)
+    root = np.sqrt(square)
+    numerator = -half_b - root
+    crossing = _clamp(numerator / squared, 0.0, 1.0)
+    # Differences between torch's inputs and these.
+    d_half = 2.0 * eps * magnitude
+    d_squared = 2.0 * eps * move_sq
+    d_distance = 2.0 * eps * distance
+    d_const = (
+        2.0 * distance * d_distance
+        + d_distance * d_distance
+        + 4.0 * eps * (distance * distance + radius_sq)
+    )
+    d_square = (
+        2.0 * abs(half_b) * d_half
+        + d_half * d_half
+        + d_squared * abs(const)
+        + squared * d_const
+        + d_squared * d_const
+        + 4.0 * eps * (half_b * half_b + squared * abs(const))
+    )
+    d_root = np.sqrt(d_square) + 2.0 * eps * root
+    d_numerator = d_half + d_root + 2.0 * eps * abs(numerator)
+    if not squared > 4.0 * d_squared:
+        return 0.0, -1.0
+    ratio = numerator / squared
+    d_crossing = (d_numerator + abs(ratio) * d_squared) / (squared - d_squared) + 2.0 * eps * abs(
+        ratio
+    )
+    # The target crossing * w differs by at most d_crossing |w| (w is computed alike).
+    bound = d_crossing * np.sqrt(move_sq)
+    if not bound < 1.0:
+        return 0.0, -1.0
+    return crossing, bound
 
 
 @njit(
@@ -142,19 +216,28 @@ VERDICT_SLACK = 1e-4
     **_OPTIONS,
 )
 def far_verdicts(observation, action, center, ball_radius, radius, euclidean, out):
-    """Target-set verdicts of the rows whose greedy point is clearly far from the ball.
+    """Target-set verdicts of the rows whose verdict does not hang on the last bits.
 
     ``out[row]``: ``1`` when the action is within ``radius`` of the target, ``0`` when it is not,
-    ``-1`` when this kernel leaves the row to the torch computation: a greedy point near the
-    ball (the sphere crossing's branches), a state or an action that is not finite, or a
-    distance within :data:`VERDICT_SLACK` of the radius. Elsewhere the target is the greedy
-    move (elementwise: the same IEEE operations as :func:`greedy` and :func:`action`, cast to
-    the observation's dtype and then to the action's, as the policy and the target set do), the
-    difference ``action - target`` is taken in the action's dtype, and the distance (Euclidean,
-    or the largest coordinate when not ``euclidean``) in float64: more accurate than torch's in
-    the action's dtype, and so far from the radius that both compare alike.
+    ``-1`` when this kernel leaves the row to the torch computation: a greedy point or a state
+    near the ball's sphere (within :data:`BRANCH_SLACK`: the branch could be either), a state
+    inside the ball, a state or an action that is not finite, or a distance that the bound below
+    does not separate from the radius.
+
+    Where the greedy point is clearly outside the ball the target is the greedy move
+    (elementwise: the same IEEE operations as :func:`greedy` and :func:`action`, cast to the
+    observation's dtype and then to the action's, as the policy and the target set do): the
+    values torch computes. Where it is clearly inside and the state clearly outside, the target
+    is the landing on the sphere, computed here with this module's reductions
+    (:func:`_crossing`, which bounds its difference from torch's). The difference
+    ``action - target`` is taken in the action's dtype, and the distance (Euclidean, or the
+    largest coordinate when not ``euclidean``) in float64; a row is decided when that distance
+    is farther from the radius than :data:`VERDICT_SLACK` of it (torch's distance, in the
+    action's dtype, is within a few of its ulps of this one) plus the bound on the target's
+    difference and on its casts.
     """
     dim = observation.shape[1]
+    eps = ROUNDING * (dim + 4)
     # One-element arrays of each dtype: a store rounds to it as Tensor.to does (to nearest).
     as_obs = np.empty(1, dtype=observation.dtype)
     as_action = np.empty(1, dtype=action.dtype)
@@ -169,15 +252,27 @@ def far_verdicts(observation, action, center, ball_radius, radius, euclidean, ou
             greedy_offset = offset - _clamp(offset, -1.0, 1.0)
             squared += greedy_offset * greedy_offset
         greedy_distance = np.sqrt(squared)
-        if not finite or greedy_distance < ball_radius * (1.0 + BRANCH_SLACK):
+        if not finite:
+            out[row] = -1
+            continue
+        if greedy_distance >= ball_radius * (1.0 + BRANCH_SLACK):
+            crossing, bound = 1.0, 0.0  # the greedy move itself (1.0 * w == w)
+        elif greedy_distance <= ball_radius * (1.0 - BRANCH_SLACK):
+            crossing, bound = _crossing(observation, row, center, ball_radius, eps)
+            if bound < 0.0:
+                out[row] = -1
+                continue
+        else:
             out[row] = -1
             continue
         total = 0.0
+        target_sq = 0.0
         for axis in range(dim):
             offset = np.float64(observation[row, axis]) - center
             move = (offset - _clamp(offset, -1.0, 1.0)) - offset
-            as_obs[0] = _clamp(move, -1.0, 1.0)
+            as_obs[0] = _clamp(crossing * move, -1.0, 1.0)
             as_action[0] = as_obs[0]
+            target_sq += np.float64(as_action[0]) * np.float64(as_action[0])
             difference = np.float64(action[row, axis] - as_action[0])
             if difference - difference != 0:
                 finite = False
@@ -186,7 +281,11 @@ def far_verdicts(observation, action, center, ball_radius, radius, euclidean, ou
             elif abs(difference) > total:
                 total = abs(difference)
         distance = np.sqrt(total) if euclidean else total
-        if not finite or abs(distance - radius) <= VERDICT_SLACK * radius:
+        margin = VERDICT_SLACK * radius
+        if bound > 0.0:
+            # The target may differ from torch's by the bound, and its casts by an ulp each.
+            margin += bound + 3.0 * CAST_SLACK * (np.sqrt(target_sq) + bound)
+        if not finite or abs(distance - radius) <= margin:
             out[row] = -1
         else:
             out[row] = 1 if distance <= radius else 0

@@ -290,3 +290,65 @@ def test_envs_vehicle_far_verdicts_equal_the_target_set(norm, obs_dtype, action_
     assert not decided[~states.isfinite().all(-1)].any()
     assert not decided[(distance - radius).abs() < 1e-6 * radius].any()
     assert policy.far_verdicts(states, actions[:, :4], radius, norm) is None
+
+
+@pytest.mark.parametrize("norm", [2, math.inf])
+@pytest.mark.parametrize("obs_dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("action_dtype", [torch.float32, torch.float64])
+def test_envs_vehicle_far_verdicts_near_the_ball(norm, obs_dtype, action_dtype):
+    """Where the greedy point is inside the ball (the sphere crossing's branch), far_verdicts
+    gives the target set's verdict on every row it decides, and decides the clear ones.
+
+    Its landing point comes from float64 reductions, which differ from torch's in the last bits
+    on many of these rows (checked below): actions a few ulps from the radius around torch's
+    target must be left to torch, actions clearly inside or outside decided.
+    """
+    pytest.importorskip("numba")
+    from torchrl_lcbt import TargetActionSet
+    from torchrl_lcbt.envs import kernels
+
+    generator = torch.Generator().manual_seed(12)
+    policy = VehicleTargetPolicy()
+    radius = 0.497
+    targets = TargetActionSet(policy, radius=radius, norm=norm)
+    rows = 6000
+    # Offsets of 1 to 1.9 per coordinate: mostly greedy points inside the ball, states outside;
+    # a sixth grazing the sphere (a crossing near the tangent, where the root is ill-conditioned).
+    states = 4 + (torch.rand(rows, 5, generator=generator, dtype=torch.float64) * 2 - 1) * 1.9
+    graze = torch.randn(rows // 6, 5, generator=generator, dtype=torch.float64)
+    graze /= torch.linalg.vector_norm(graze, dim=-1, keepdim=True)
+    states[: rows // 6] = 4 + graze * (1 + torch.rand(rows // 6, 1, generator=generator) * 1e-3)
+    states = states.to(obs_dtype)
+    offset = states.double() - 4
+    greedy = torch.linalg.vector_norm(offset - offset.clamp(-1, 1), dim=-1)
+    near = (greedy < 1) & (torch.linalg.vector_norm(offset, dim=-1) > 1 + 1e-6)
+    assert near.float().mean() > 0.5
+    target = policy(states).to(action_dtype).double()
+    direction = torch.randn(rows, 5, generator=generator, dtype=torch.float64)
+    direction /= torch.linalg.vector_norm(direction, ord=norm, dim=-1, keepdim=True)
+    ulp = torch.finfo(action_dtype).eps
+    factor = 1 + torch.randint(-48, 49, (rows, 1), generator=generator) * ulp
+    factor[::3] = torch.rand(len(factor[::3]), 1, generator=generator, dtype=torch.float64) * 3
+    actions = (target + direction * radius * factor).to(action_dtype)
+    verdicts = torch.from_numpy(policy.far_verdicts(states, actions, radius, norm)).long()
+    distance, _ = targets._distance_unchecked(states, actions)
+    expected = (distance <= radius).long()
+    decided = verdicts >= 0
+    assert torch.equal(verdicts[decided], expected[decided])
+    clear = near & ((distance - radius).abs() > 0.01 * radius)
+    assert decided[clear].float().mean() > 0.99
+    assert not decided[(distance - radius).abs() < 1e-6 * radius].any()
+    # The float64 landing points differ from torch's on some rows: the bound is needed.
+    rows_np = states.numpy()
+    differ = 0
+    for row in torch.nonzero(near & (offset.abs() > 1).all(-1)).squeeze(-1)[:300].tolist():
+        crossing, bound = kernels._crossing(rows_np, row, 4.0, 1.0, kernels.ROUNDING * 9)
+        if bound >= 0:
+            move = (offset[row] - offset[row].clamp(-1, 1)) - offset[row]
+            mine = (crossing * move).clamp(-1, 1).to(obs_dtype)
+            torch_target = policy(states[row : row + 1])[0]
+            gap = torch.linalg.vector_norm((mine - torch_target).double())
+            assert gap <= bound + 4 * torch.finfo(obs_dtype).eps
+            differ += bool(gap > 0)
+    if obs_dtype == torch.float64:
+        assert differ > 0

@@ -503,3 +503,55 @@ def test_lcbt_attack_device_route_equals_the_general_path():
     assert device.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
     for key, value in general.lcbt.state_dict().items():
         assert torch.equal(value, device.lcbt.state_dict()[key]), key
+
+
+def test_lcbt_attack_fused_vehicle_rows_left_by_the_policy():
+    """The rows the Vehicle policy's verdicts leave (here infinite states, whose target is NaN,
+    and actions a few ulps from the radius) take the general path's computation: the same
+    error before anything changes, the same records otherwise."""
+    pytest.importorskip("numba")
+    from torchrl_lcbt import envs
+
+    errors = []
+    for fused in (True, False):
+        attack = envs.make_attack("vehicle5d", "lcbt", algo="ppo")
+        env = TransformedEnv(envs.make_env("vehicle5d", batch_size=[16], seed=0), attack)
+        attack.fused = fused
+        td = env.reset()
+        td["observation"][3] = math.inf
+        td["action"] = torch.zeros(16, 5)
+        with pytest.raises(ValueError, match="target action contains NaN") as error:
+            env.step(td)
+        errors.append(str(error.value))
+        assert attack.attack_loss == 0 and attack._step_count.tolist() == [0] * 16
+    assert errors[0] == errors[1]
+    runs = []
+    for fused in (True, False):
+        attack = envs.make_attack("vehicle5d", "lcbt", algo="ppo")
+        env = TransformedEnv(envs.make_env("vehicle5d", batch_size=[24], seed=1), attack)
+        attack.fused = fused
+        generator = torch.Generator().manual_seed(5)
+        agent = functools.partial(
+            _vehicle_agent,
+            generator=generator,
+            policy=attack.target.policy,
+            radius=attack.target.radius,
+        )
+        left = []
+        original = attack.target._distance_unchecked
+
+        def counted(obs, action, original=original, left=left):
+            left.append(obs.shape[0])
+            return original(obs, action)
+
+        attack.target._distance_unchecked = counted
+        runs.append((attack, _run_records(env, 25, agent), left))
+    (fused, fused_records, fused_left), (general, general_records, _) = runs
+    # Some batch steps left rows to torch (the near-radius actions), never the whole batch.
+    assert fused_left and max(fused_left) < 24
+    for first, second in zip(fused_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert torch.equal(first[field], second[field]), field
+    assert fused.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, fused.lcbt.state_dict()[key]), key

@@ -28,6 +28,7 @@ from torchrl_lcbt._checks import no_nan
 from torchrl_lcbt.attacks import env_specs
 from torchrl_lcbt.attacks.record import (
     RECORD_FIELDS,
+    _put,
     null_record,
     record_device,
     record_spec,
@@ -363,8 +364,11 @@ class ActionAttack(Transform):
         self._check_action(action, batch_size)
         self._ensure_state(batch_size)
         numel = batch_size.numel()
-        flat_action = action.reshape(numel, -1)
-        flat_obs = obs.reshape(numel, -1)
+        if len(batch_size) == 1 and obs.dim() == 2:  # already flat (action: _check_action)
+            flat_action, flat_obs = action, obs
+        else:
+            flat_action = action.reshape(numel, -1)
+            flat_obs = obs.reshape(numel, -1)
         partial = tensordict.get("_step", None)
         if numel == 1 and partial is None:
             return self._inv_one(tensordict, action, flat_obs, flat_action, start)
@@ -522,18 +526,20 @@ class ActionAttack(Transform):
                     previous = self._null_record(tensordict)
                 values = _keep_rows(values, stepping, previous, batch_size)
         existing = next_tensordict.get(self.record_key, None)
+        fused = record.get("fused", False)
         if existing is None:
             # One sub-TensorDict set at once: five nested sets cost about four times as much.
-            next_tensordict.set(
-                self.record_key,
-                TensorDict._new_unsafe(
-                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
-                ),
+            value = TensorDict._new_unsafe(
+                source=values, batch_size=batch_size, device=record_device(next_tensordict)
             )
+            if fused:  # CPU entries of the batch shape: stored without set's checks
+                _put(next_tensordict, self.record_key, value)
+            else:
+                next_tensordict.set(self.record_key, value)
         else:
             for field, value in values.items():
                 existing.set(field, value)
-        if record.get("fused"):  # the rest of the fused batch step (FusedBatchStep)
+        if fused:  # the rest of the fused batch step (FusedBatchStep)
             run.episodes += self._step_fused(record, next_tensordict, numel)
             run.attack_time += time.perf_counter() - start
             return next_tensordict

@@ -4,8 +4,8 @@
 a batch steps, the tensors are on the CPU (float32 or float64), the partition is a
 :class:`~torchrl_lcbt.GridPartition` and LCBT is the compiled engine (numba is installed), a batch
 step is: one kernel for the cells, step indices and NaN and horizon checks; the target policy and
-the distance to it (torch: the target policy is the user's; in large batches, a target module with
-``far_verdicts`` decides most rows itself, see :class:`~torchrl_lcbt.TargetActionSet`); one kernel for the verdicts and the
+the distance to it (torch: the target policy is the user's; a target module with ``far_verdicts``
+decides the rows it can itself, see :class:`~torchrl_lcbt.TargetActionSet`); one kernel for the verdicts and the
 attacked rows' queries; one ``select`` call (each distinct ``(step, cell)`` walked once, in the
 compiled engine); one kernel for the executed action, the nodes and the attack cost; and after the
 base env's step one kernel for the episode buffers and the step counters, then one update call for
@@ -25,6 +25,7 @@ from tensordict import TensorDictBase
 
 from torchrl_lcbt._checks import no_nan
 from torchrl_lcbt.attacks.partition import GridPartition
+from torchrl_lcbt.attacks.record import _put
 
 __all__ = ["FusedBatchStep"]
 
@@ -32,11 +33,16 @@ _FLOATS = (torch.float32, torch.float64)
 _NUMPY_SCALARS = {torch.float32: np.float32, torch.float64: np.float64}
 
 
+_KERNELS = []
+
+
 def _kernels():
     """The kernels module (imported on first use: it needs numba, which the core does not)."""
-    from torchrl_lcbt.attacks import kernels
+    if not _KERNELS:
+        from torchrl_lcbt.attacks import kernels
 
-    return kernels
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
 
 
 class FusedBatchStep:
@@ -45,10 +51,10 @@ class FusedBatchStep:
     #: Whether batch steps may take the fused path (set to ``False`` to force the general path).
     fused = True
     #: From this many environments, the rows the target module decides itself (its
-    #: ``far_verdicts``) skip the target and distance computation. The other rows still take it,
-    #: at a cost that barely depends on how many they are (some ten torch calls), so below this
-    #: it costs more than it saves.
-    verdict_rows = 1024
+    #: ``far_verdicts``) skip the target and distance computation. The other rows still take it
+    #: (some ten torch calls, whatever their number); the Vehicle policy leaves only rows near
+    #: its sphere, at the radius or not finite, so most batch steps make no torch call at all.
+    verdict_rows = 2
 
     def _fused_ok(self, obs: torch.Tensor, action: torch.Tensor) -> bool:
         return (
@@ -103,26 +109,13 @@ class FusedBatchStep:
             no_nan(f"observation ({self.observation_key!r})", flat_obs)
         if too_long >= 0:
             self._check_step(self._step_count, self._all_stepping)  # raises the usual error
-        distance = self._distances(flat_obs, flat_action)
         scratch = self._scratch
         rows, query_steps, query_cells = scratch[0], scratch[1], scratch[2]
         attacked = np.empty(numel, dtype=np.bool_)
-        radius = _NUMPY_SCALARS[flat_action.dtype](self.target.radius)
-        warmup = self._in_warmup()
-        loss, queries, nan_row = kernels.attack_rows(
-            distance,
-            radius,
-            not warmup,
-            ids[2],
-            ids[1],
-            rows,
-            query_steps,
-            query_cells,
-            attacked,
+        attacking = not self._in_warmup()
+        loss, queries = self._target_rows(
+            flat_obs, flat_action, attacking, ids, rows, query_steps, query_cells, attacked
         )
-        if nan_row >= 0:
-            # Not the action (checked above): the target has a NaN there (or an inf - inf).
-            no_nan("target action", self.target.target(flat_obs))
         executed = np.empty_like(action_np)
         if queries:
             steps, cells = query_steps[:queries], query_cells[:queries]
@@ -137,16 +130,19 @@ class FusedBatchStep:
             ids[0] = -1
             cost = 0
         executed = torch.from_numpy(executed)
-        tensordict.set(self.action_key, executed.reshape(action.shape))
-        ids = torch.from_numpy(ids)
+        _put(
+            tensordict,
+            self.action_key,
+            executed if action.dim() == 2 else executed.reshape(action.shape),
+        )
         run = self._run
         run.num_attacked = queries
         run.pending = {
             "attacked": torch.from_numpy(attacked),
             "action": executed,
-            "node": ids[0],
-            "cell": ids[1],
-            "step": ids[2],
+            "node": torch.from_numpy(ids[0]),
+            "cell": torch.from_numpy(ids[1]),
+            "step": torch.from_numpy(ids[2]),
             "stepping": self._all_stepping,
             "counts": (loss, cost),
             "fused": True,
@@ -155,28 +151,41 @@ class FusedBatchStep:
         run.attack_time += time.perf_counter() - start
         return tensordict
 
-    def _distances(self, flat_obs: torch.Tensor, flat_action: torch.Tensor) -> np.ndarray:
-        """Per row, a distance to the target that gives the target set's verdict.
+    def _target_rows(self, flat_obs, flat_action, attacking, ids, rows, steps, cells, attacked):
+        """The target set's verdict of every row, the attacked rows and their queries.
 
-        Where the target module decides a row itself (``far_verdicts``, see
-        :class:`~torchrl_lcbt.TargetActionSet`; from :attr:`verdict_rows` environments), ``0``
-        (inside) or ``inf`` (outside); the other
-        rows' distances are computed as on the general path, on those rows alone (each row's
-        target and norm are its own: the same values as in the whole batch).
+        Returns ``(loss, queries)``. Where the target module decides rows itself (``far_verdicts``,
+        see :class:`~torchrl_lcbt.TargetActionSet`; from :attr:`verdict_rows` environments), only
+        the rows it leaves take the target and distance computation of the general path, on
+        those rows alone (each row's target and norm are its own: the same values as in the whole
+        batch); otherwise every row does. A NaN distance raises the general path's error.
         """
+        kernels = _kernels()
+        radius = _NUMPY_SCALARS[flat_action.dtype](self.target.radius)
         verdicts = None
         if flat_obs.shape[0] >= self.verdict_rows:
             verdicts = self.target._clear_verdicts(flat_obs, flat_action)
         if verdicts is None:
             distance, _ = self.target._distance_unchecked(flat_obs, flat_action)
-            return distance.numpy()
-        distance = np.where(verdicts > 0, 0.0, np.inf).astype(flat_action.numpy().dtype)
-        left = np.flatnonzero(verdicts < 0)
-        if left.size:
+            loss, queries, nan_row = kernels.attack_rows(
+                distance.numpy(), radius, attacking, ids[2], ids[1], rows, steps, cells, attacked
+            )
+            if nan_row >= 0:
+                # Not the action (checked above): the target has a NaN there (or an inf - inf).
+                no_nan("target action", self.target.target(flat_obs))
+            return loss, queries
+        arguments = (verdicts, attacking, ids[2], ids[1], rows, steps, cells, attacked)
+        loss, queries, undecided = kernels.attack_verdicts(*arguments)
+        if undecided:
+            left = np.flatnonzero(verdicts < 0)
             index = torch.from_numpy(left)
             some, _ = self.target._distance_unchecked(flat_obs[index], flat_action[index])
-            distance[left] = some.numpy()
-        return distance
+            some = some.numpy()
+            if np.isnan(some).any():
+                no_nan("target action", self.target.target(flat_obs))
+            verdicts[left] = some <= radius  # as attack_rows compares: radius in their dtype
+            loss, queries, _ = kernels.attack_verdicts(*arguments)
+        return loss, queries
 
     def _step_fused(self, record: dict, next_tensordict: TensorDictBase, numel: int) -> int:
         """The buffers, the step counters and the update of the episodes that ended (fused path).
@@ -184,19 +193,21 @@ class FusedBatchStep:
         Returns how many episodes ended.
         """
         kernels = _kernels()
-        reward = next_tensordict.get(self.parent.reward_key).reshape(numel, -1)[:, 0]
-        if reward.dtype not in _FLOATS or reward.device.type != "cpu":
-            reward = reward.to("cpu", torch.float64)
-        done = next_tensordict.get("done").reshape(numel, -1)
+        reward = next_tensordict.get(self.parent.reward_key)
+        if reward.dtype not in _FLOATS or reward.device.type != "cpu" or reward.requires_grad:
+            reward = reward.detach().to("cpu", torch.float64)
+        done = next_tensordict.get("done")
         if done.dtype != torch.bool or done.device.type != "cpu":
             done = done.to("cpu", torch.bool)
         scratch = self._scratch
         ended_rows, lengths = scratch[3], scratch[4]
         keep = self.update == "auto"
+        # numpy's reshape: a view where torch's would be one (a copy otherwise), at a fraction
+        # of a torch call's cost.
         ended = kernels.advance(
             self._step_count.numpy(),
-            done.numpy(),
-            reward.numpy(),
+            done.numpy().reshape(numel, -1),
+            reward.numpy().reshape(numel, -1)[:, 0],
             record["cell"].numpy(),
             record["node"].numpy(),
             record["attacked"].numpy(),

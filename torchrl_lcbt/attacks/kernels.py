@@ -120,6 +120,37 @@ def attack_rows(distance, radius, attacking, steps, cells, rows, query_steps, qu
 
 
 @njit(
+    types.UniTuple(_i64, 3)(
+        types.Array(types.int8, 1, "A"), _b1, _int1, _int1, _int1, _int1, _int1, _bool1
+    ),
+    **_OPTIONS,
+)
+def attack_verdicts(verdicts, attacking, steps, cells, rows, query_steps, query_cells, attacked):  # fmt: skip
+    """:func:`attack_rows` from the target set's verdicts (``1`` inside, ``0`` outside: a target
+    module's ``far_verdicts``) instead of distances; returns ``(loss, queries, undecided)``, where
+    ``undecided`` counts the rows marked ``-1`` (left to the distance computation): when it is not
+    zero nothing else is valid, and the caller decides those rows and calls again."""
+    undecided = 0
+    for row in range(verdicts.shape[0]):
+        if verdicts[row] < 0:
+            undecided += 1
+    if undecided:
+        return 0, 0, undecided
+    loss = queries = 0
+    for row in range(verdicts.shape[0]):
+        outside = verdicts[row] == 0
+        loss += outside
+        hit = outside and attacking
+        attacked[row] = hit
+        if hit:
+            rows[queries] = row
+            query_steps[queries] = steps[row]
+            query_cells[queries] = cells[row]
+            queries += 1
+    return loss, queries, 0
+
+
+@njit(
     [
         _i64(_array(dtype, 2), _array(dtype, 2), _int1, _i64, _array(dtype, 2), _int1, _int1)
         for dtype in _FLOATS

@@ -75,3 +75,16 @@ def record_device(tensordict: TensorDictBase) -> torch.device | None:
     """
     device = tensordict.device
     return device if device is not None and device.type == "cpu" else None
+
+
+def _put(tensordict: TensorDictBase, key, value: torch.Tensor) -> None:
+    """``tensordict.set(key, value)`` for a value made here in its batch shape on the CPU.
+
+    Into a plain ``TensorDict`` under a string key the entry is stored without ``set``'s
+    validation (the batch shape and the device it checks hold by construction: the fused path
+    runs on CPU tensors of the tensordict's own batch shape); ``set`` otherwise.
+    """
+    if type(tensordict) is TensorDict and type(key) is str and not tensordict.is_locked:
+        tensordict._set_str(key, value, inplace=False, validated=True)
+    else:
+        tensordict.set(key, value)
