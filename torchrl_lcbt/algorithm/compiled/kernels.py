@@ -73,12 +73,15 @@ OWN_VALUE, UPPER = 0, 1
 
 @njit(**_OPTIONS)
 def _hash(key, mask):
-    # The splitmix64 finaliser: every key bit moves the low bits used as the position.
+    # The splitmix64 finaliser: every key bit moves the high bits used as the position. The
+    # position is the top bits (the top 32 times the table size, shifted back): doubling the
+    # table sends position i to 2i or 2i + 1, so that a rehash, which reads the old table in
+    # order, writes the new one almost in order too (not at random: a cache miss per entry).
     x = np.uint64(key)
     x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
     x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
     x = x ^ (x >> np.uint64(31))
-    return np.int64(x & np.uint64(mask))
+    return np.int64(((x >> np.uint64(32)) * np.uint64(mask + 1)) >> np.uint64(32))
 
 
 @njit(**_OPTIONS)
