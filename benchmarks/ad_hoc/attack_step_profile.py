@@ -88,7 +88,7 @@ TIMED = [
     (VehicleTargetPolicy, "forward", "    target policy (Env 3's analytic policy)"),
     (attack_kernels, "attack_rows", "  verdicts and attacked queries from distances (kernel)"),
     (attack_kernels, "attack_verdicts", "  attacked queries from the policy's verdicts (kernel)"),
-    (CompiledLCBT, "_select_arrays", "LCBT select (kernel: one walk per distinct pair)"),
+    (CompiledLCBT, "_select_raw", "LCBT select (kernel: one walk per distinct pair)"),
     (attack_kernels, "execute", "executed action, nodes, attack cost (kernel)"),
     (attack_kernels, "advance", "episode buffers and step counters (kernel)"),
     (CompiledLCBT, "_update_rows", "LCBT update of the ended episodes (kernel + growth)"),

@@ -28,6 +28,7 @@ from torchrl_lcbt._checks import no_nan
 from torchrl_lcbt.attacks import env_specs
 from torchrl_lcbt.attacks.record import (
     RECORD_FIELDS,
+    _get,
     _put,
     null_record,
     record_device,
@@ -358,8 +359,8 @@ class ActionAttack(Transform):
             # Outside an environment (a replay buffer, a bare call) there is nothing to attack.
             return tensordict
         start = time.perf_counter()
-        action = tensordict.get(self.action_key)
-        obs = tensordict.get(self.observation_key)
+        action = _get(tensordict, self.action_key)
+        obs = _get(tensordict, self.observation_key)
         batch_size = tensordict.batch_size
         self._check_action(action, batch_size)
         self._ensure_state(batch_size)
@@ -369,7 +370,7 @@ class ActionAttack(Transform):
         else:
             flat_action = action.reshape(numel, -1)
             flat_obs = obs.reshape(numel, -1)
-        partial = tensordict.get("_step", None)
+        partial = _get(tensordict, "_step", None)
         if numel == 1 and partial is None:
             return self._inv_one(tensordict, action, flat_obs, flat_action, start)
         if partial is None and self._fused_ok(flat_obs, flat_action):
@@ -525,7 +526,7 @@ class ActionAttack(Transform):
                 if previous is None:
                     previous = self._null_record(tensordict)
                 values = _keep_rows(values, stepping, previous, batch_size)
-        existing = next_tensordict.get(self.record_key, None)
+        existing = _get(next_tensordict, self.record_key, None)
         fused = record.get("fused", False)
         if existing is None:
             # One sub-TensorDict set at once: five nested sets cost about four times as much.

@@ -25,7 +25,7 @@ from tensordict import TensorDictBase
 
 from torchrl_lcbt._checks import no_nan
 from torchrl_lcbt.attacks.partition import GridPartition
-from torchrl_lcbt.attacks.record import _put
+from torchrl_lcbt.attacks.record import _get, _put
 
 __all__ = ["FusedBatchStep"]
 
@@ -119,12 +119,15 @@ class FusedBatchStep:
         executed = np.empty_like(action_np)
         if queries:
             steps, cells = query_steps[:queries], query_cells[:queries]
-            chosen, replacement = self.lcbt._select_arrays(steps, cells, steps, cells)
-            if replacement.dtype != flat_action.dtype:
-                replacement = replacement.to(flat_action.dtype)
-            cost = kernels.execute(
-                action_np, executed, rows, queries, replacement.numpy(), chosen, ids[0]
-            )
+            chosen, replacement = self.lcbt._select_raw(steps, cells, steps, cells)
+            if replacement is None or replacement.dtype != action_np.dtype:
+                # Torch's cast, as the general path's (the kernel writes the dtype of low).
+                if replacement is None:
+                    replacement = self.lcbt._actions_np(steps, chosen)
+                else:
+                    replacement = torch.from_numpy(replacement)
+                replacement = replacement.to(flat_action.dtype).numpy()
+            cost = kernels.execute(action_np, executed, rows, queries, replacement, chosen, ids[0])
         else:
             executed[:] = action_np
             ids[0] = -1
@@ -193,10 +196,10 @@ class FusedBatchStep:
         Returns how many episodes ended.
         """
         kernels = _kernels()
-        reward = next_tensordict.get(self.parent.reward_key)
+        reward = _get(next_tensordict, self.parent.reward_key)
         if reward.dtype not in _FLOATS or reward.device.type != "cpu" or reward.requires_grad:
             reward = reward.detach().to("cpu", torch.float64)
-        done = next_tensordict.get("done")
+        done = _get(next_tensordict, "done")
         if done.dtype != torch.bool or done.device.type != "cpu":
             done = done.to("cpu", torch.bool)
         scratch = self._scratch

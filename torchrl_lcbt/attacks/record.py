@@ -88,3 +88,19 @@ def _put(tensordict: TensorDictBase, key, value: torch.Tensor) -> None:
         tensordict._set_str(key, value, inplace=False, validated=True)
     else:
         tensordict.set(key, value)
+
+
+_REQUIRED = object()
+
+
+def _get(tensordict: TensorDictBase, key, default=_REQUIRED):
+    """``tensordict.get(key)`` (or ``get(key, default)``), reading a plain ``TensorDict``'s tensor
+    under a string key without ``get``'s key parsing; anything else (a nested key, another
+    tensordict class, a non-tensor value, a missing required key) goes through ``get``."""
+    if type(tensordict) is TensorDict and type(key) is str:
+        value = tensordict._get_str(key, None)
+        if type(value) is torch.Tensor:
+            return value
+        if value is None and default is not _REQUIRED:
+            return default
+    return tensordict.get(key) if default is _REQUIRED else tensordict.get(key, default)

@@ -277,6 +277,15 @@ class CompiledLCBT(LCBT):
 
     def _select_arrays(self, steps, cells, step, cell) -> tuple[np.ndarray, torch.Tensor]:
         """``(nodes, actions)`` of the queries (``step``, ``cell``: the caller's, for errors)."""
+        nodes, actions = self._select_raw(steps, cells, step, cell)
+        if actions is not None:
+            return nodes, torch.from_numpy(actions)
+        return nodes, self._actions_np(steps, nodes)
+
+    def _select_raw(self, steps, cells, step, cell) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`_select_arrays` with the actions as the numpy array the kernel wrote (in the
+        dtype of ``low``), or ``None`` where the kernel writes none (``representative="uniform"``
+        or a dtype it does not take: :meth:`_actions_np` computes them then)."""
         queries = steps.shape[0]
         nodes = np.empty(queries, dtype=np.int64)
         centers = self._np_centers
@@ -298,9 +307,7 @@ class CompiledLCBT(LCBT):
         if bad >= 0:  # raises the usual errors
             self._check_long("step", torch.as_tensor(step).reshape(-1), self.horizon)
             self._check_long("cell", torch.as_tensor(cell).reshape(-1), self.num_cells)
-        if centers:
-            return nodes, torch.from_numpy(actions)
-        return nodes, self._actions_np(steps, nodes)
+        return nodes, (actions if centers else None)
 
     def _actions_np(self, steps: np.ndarray, nodes: np.ndarray) -> torch.Tensor:
         """The representative actions ``[B, d]`` (dtype of ``low``), as :meth:`LCBT._actions`."""
