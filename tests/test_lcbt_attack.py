@@ -555,3 +555,74 @@ def test_lcbt_attack_fused_vehicle_rows_left_by_the_policy():
     assert fused.stats() | {"attack_time": 0} == general.stats() | {"attack_time": 0}
     for key, value in general.lcbt.state_dict().items():
         assert torch.equal(value, fused.lcbt.state_dict()[key]), key
+
+
+def test_record_get_and_put_act_as_tensordict_get_and_set():
+    """record._get and record._put (the fused step's unchecked reads and writes) give what
+    TensorDict.get and set give: tensors under string and nested keys, defaults, a missing key
+    without one, and set's error on a locked tensordict."""
+    from torchrl_lcbt.attacks.record import _get, _put
+
+    td = TensorDict({"a": torch.zeros(3), "n": {"b": torch.ones(3)}}, batch_size=[3])
+    assert _get(td, "a") is td.get("a")
+    assert _get(td, ("n", "b")) is td.get(("n", "b"))
+    assert _get(td, "missing", None) is None and _get(td, ("n", "x"), 7) == 7
+    assert isinstance(_get(td, "n"), TensorDict)
+    # A missing key without a default: whatever get does (this tensordict returns None).
+    try:
+        expected = ("value", td.get("missing"))
+    except KeyError as error:
+        expected = ("error", str(error))
+    try:
+        found = ("value", _get(td, "missing"))
+    except KeyError as error:
+        found = ("error", str(error))
+    assert found == expected
+    _put(td, "c", torch.full((3,), 2.0))
+    _put(td, ("n", "d"), torch.full((3,), 3.0))
+    assert td["c"].tolist() == [2.0] * 3 and td["n", "d"].tolist() == [3.0] * 3
+    td.lock_()
+    with pytest.raises(RuntimeError):
+        _put(td, "e", torch.zeros(3))
+
+
+def test_lcbt_attack_fused_batch_with_nested_keys_equals_the_general_path():
+    """Nested action, observation and record keys take the fused step's get and set fallbacks:
+    the same records, counters and trees as the general path."""
+    pytest.importorskip("numba")
+    from torchrl.envs import RenameTransform
+
+    runs = []
+    for fused in (True, False):
+        reference = make_attack()
+        attack = LCBTAttack(
+            reference.lcbt,
+            reference.partition,
+            TargetActionSet(target_policy, radius=0.2),
+            action_key=("agent", "action"),
+            observation_key=("agent", "obs"),
+            record_key=("adv", "rec"),
+        )
+        attack.fused = fused
+        rename = RenameTransform(
+            ["observation"],
+            [("agent", "obs")],
+            in_keys_inv=["action"],
+            out_keys_inv=[("agent", "action")],
+            create_copy=False,
+        )
+        env = TransformedEnv(DriftEnv([2, 3, 5, 4]), Compose(rename, attack))
+        td, records = env.reset(), []
+        for step in range(20):
+            action = torch.linspace(-1.0, 1.0, 4)[:, None] * (1 - 2 * (step % 2))
+            td.set(("agent", "action"), action)
+            data, td = env.step_and_maybe_reset(td)
+            records.append(data["next", "adv", "rec"].clone())
+        runs.append((attack, records))
+    (fused, fused_records), (general, general_records) = runs
+    for first, second in zip(fused_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert torch.equal(first[field], second[field]), field
+    assert fused.attack_cost == general.attack_cost > 0
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, fused.lcbt.state_dict()[key]), key
