@@ -304,8 +304,9 @@ def test_envs_vehicle_far_verdicts_near_the_ball(norm, obs_dtype, action_dtype):
     target must be left to torch, actions clearly inside or outside decided.
     """
     pytest.importorskip("numba")
-    from torchrl_lcbt import TargetActionSet
     from torchrl_lcbt.envs import kernels
+
+    from torchrl_lcbt import TargetActionSet
 
     generator = torch.Generator().manual_seed(12)
     policy = VehicleTargetPolicy()
