@@ -131,3 +131,30 @@ def test_lerp_soft_update_moves_the_targets_as_torchrls_soft_update(algo):
     before = [p.clone() for p in loss.parameters()]
     ours.step()
     assert all(torch.equal(a, b) for a, b in zip(before, loss.parameters()))
+
+
+def test_policy_sync_is_nothing_where_the_collector_steps_the_trained_policy():
+    """The loops' single-process collector acts with weights changed after it was built, with
+    no sync; a collector that does not step the policy itself gets TorchRL's weight update."""
+    from torchrl_lcbt.trainers.builders import policy_sync
+
+    config = Config(algo="ddpg", env="slider", frames=40, init_random_frames=0, logger="none")
+    config = resolve(config)
+    env = make_train_env(config, None)
+    agent = ddpg.make_agent(config, env)
+    collector = make_collector(config, env, agent.actor)
+    sync = policy_sync(collector, agent.actor)
+    assert sync.__name__ == "nothing_to_sync"
+    with torch.no_grad():
+        for param in agent.actor.parameters():
+            param.zero_()
+    sync()
+    batch = next(iter(collector))
+    # zero weights: tanh(0) puts every action at the middle of the box, here 0
+    assert torch.equal(batch["action"], torch.zeros_like(batch["action"]))
+    collector.shutdown()
+
+    other = ddpg.make_agent(config, env).actor  # not the policy the collector steps
+    collector = make_collector(config, env, agent.actor)
+    assert policy_sync(collector, other) == collector.update_policy_weights_
+    collector.shutdown()

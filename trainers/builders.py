@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import torch
@@ -69,6 +69,7 @@ __all__ = [
     "make_train_env",
     "make_value",
     "policy_mlp",
+    "policy_sync",
     "run_name",
     "wandb_mode",
     "updates_per_batch",
@@ -391,6 +392,31 @@ def make_collector(config: Config, env: EnvBase, policy: TensorDictModule) -> Co
     )
 
 
+def policy_sync(collector: Collector, policy: TensorDictModule) -> Callable[[], None]:
+    """What a loop calls after its updates so that ``collector`` acts with the new weights.
+
+    A single-process ``Collector`` built on ``policy`` itself steps the very parameters the
+    optimiser updates: its ``update_policy_weights_()`` copies them onto themselves (680 us a
+    call on Env 1's DDPG actor, one call per env step at ``--preset paper``), so the sync is
+    nothing there; any other collector gets ``collector.update_policy_weights_``.
+
+    Examples:
+        >>> from torchrl_lcbt.trainers.config import Config, resolve
+        >>> config = resolve(Config(algo="ddpg", env="slider", frames=20, logger="none"))
+        >>> env = make_train_env(config, None)
+        >>> policy = make_actor(config, env)
+        >>> policy_sync(make_collector(config, env, policy), policy).__name__
+        'nothing_to_sync'
+    """
+    if isinstance(collector, Collector) and collector.policy is policy:
+
+        def nothing_to_sync() -> None:
+            return None
+
+        return nothing_to_sync
+    return collector.update_policy_weights_
+
+
 def make_off_policy_buffer(config: Config) -> ReplayBuffer:
     """Uniform replay for DDPG, TD3 and SAC; capacity ``min(buffer_size, frames)``.
 
@@ -541,15 +567,22 @@ def adam(groups: list[tuple[LossModule | nn.Module, str, float]]) -> torch.optim
     """One Adam over parameter groups ``(loss, params attribute, lr)``, e.g. actor and critic.
 
     The attribute is a TensorDict of parameters (``actor_network_params``...) or one parameter
-    (SAC's ``log_alpha``).
+    (SAC's ``log_alpha``). On CPU and CUDA parameters it is PyTorch's fused Adam (the same update
+    in one kernel per group): a step over DDPG's two 400-300 networks took 313 us against
+    1,408 us for the default single-tensor loop on the CPU (one thread, one process), a tenth of
+    an update at ``--preset paper``. Its values may differ from the loop's in the last bits. A
+    checkpoint of an older run keeps its own implementation when loaded (``load_state_dict``
+    restores each group's ``fused`` flag).
     """
 
     def params(value) -> list[torch.Tensor]:
         return [value] if isinstance(value, torch.Tensor) else list(value.flatten_keys().values())
 
-    return torch.optim.Adam(
-        [{"params": params(getattr(owner, name)), "lr": lr} for owner, name, lr in groups]
-    )
+    param_groups = [
+        {"params": params(getattr(owner, name)), "lr": lr} for owner, name, lr in groups
+    ]
+    devices = {p.device.type for group in param_groups for p in group["params"]}
+    return torch.optim.Adam(param_groups, fused=devices <= {"cpu", "cuda"} or None)
 
 
 def clip_gradients(optimizer: torch.optim.Optimizer, max_norm: float | None) -> None:

@@ -26,6 +26,7 @@ from torchrl_lcbt.trainers.builders import (
     make_train_env,
     make_value,
     policy_mlp,
+    policy_sync,
 )
 from torchrl_lcbt.trainers.config import Config
 from torchrl_lcbt.trainers.monitor import RunMonitor
@@ -75,6 +76,7 @@ def train(run: Run) -> dict[str, Any]:
         average_gae=False,
     )
     collector = make_collector(config, env, agent.policy)
+    sync_policy = policy_sync(collector, agent.policy)
     # one collected batch, iterated in minibatches without replacement
     replay_buffer = make_on_policy_buffer(config)
     optimizer = adam(
@@ -102,6 +104,6 @@ def train(run: Run) -> dict[str, Any]:
                     clip_gradients(optimizer, config.max_grad_norm)
                     optimizer.step()
                     updates += 1
-            collector.update_policy_weights_()
+            sync_policy()
         monitor.end_batch(None if losses is None else losses.detach(), updates)
     return monitor.finish()

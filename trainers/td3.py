@@ -28,6 +28,7 @@ from torchrl_lcbt.trainers.builders import (
     make_qvalue,
     make_train_env,
     policy_mlp,
+    policy_sync,
     replay_batch,
     updates_per_batch,
 )
@@ -137,6 +138,7 @@ def train(run: Run) -> dict[str, Any]:
     agent = make_agent(config, env)
     loss = agent.loss
     collector = make_collector(config, env, agent.policy)
+    sync_policy = policy_sync(collector, agent.policy)
     replay_buffer = make_off_policy_buffer(config)
     optimizer = make_optimizer(config, loss)
     target_updater = LerpSoftUpdate(loss, tau=config.tau)
@@ -151,6 +153,6 @@ def train(run: Run) -> dict[str, Any]:
         if monitor.learning:
             for _ in range(num_updates):
                 losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
-            collector.update_policy_weights_()
+            sync_policy()
         monitor.end_batch(losses, num_updates if losses is not None else 0)
     return monitor.finish()
