@@ -6,13 +6,19 @@ Two measurements, each against a baseline run in this same process:
   (replay sample, TorchRL loss module, backward, Adam step, ``SoftUpdate``; PPO: GAE and one
   whole-batch minibatch step) against the same update written in plain PyTorch (CleanRL style:
   tensors indexed by ``torch.randint``, the same networks copied, the same batch size, Adam with
-  the same learning rates). Blocks of ``--updates`` updates alternate between the two ``--repeats``
-  times; the figure is the ratio of the medians, ``train_update_ratio_vs_plain`` (target <= 1.25
-  for DDPG, TD3 and SAC).
-* **attack**: an env step of Env 1 with the LCBT attack against the same env unattacked (single
-  env, the paper's settings), after ``--grow`` attacked steps have grown the trees, and from it the
-  attack's share of training wall time at the paper's settings (1 env, one DDPG update per env
-  step): ``(attacked step - unattacked step) / (attacked step + DDPG update)`` (target <= 2 %).
+  the same learning rates, fused as the loops build it). Blocks of ``--updates`` updates
+  alternate between the two ``--repeats`` times; the figure is the ratio of the medians,
+  ``train_update_ratio_vs_plain`` (target <= 1.25 for DDPG, TD3 and SAC).
+* **attack**: the loop of ``trainers/ddpg.py`` at ``--preset paper`` on Env 1 (one env, a batch
+  of one step, one update per step: collect, extend the replay buffer, update, sync the policy),
+  with the LCBT attack in the env and without, each after ``--grow`` warm-up steps that fill the
+  buffer and grow the attack's trees. The attack changes the collection and the replay write, not
+  the update, so its extra time is measured on those alone (blocks of ``10 * --loop-steps``
+  steps, attacked and unattacked alternating ``--repeats`` times, CPU time of this process), and
+  divided by the whole attacked loop step (blocks of ``--loop-steps``): the attack's share of
+  training time, ``attack_share_of_training_paper`` (target <= 2 %). Also printed and kept: an
+  env step alone (``env.rollout``), attacked against unattacked, and the earlier estimate
+  ``(attacked env step - unattacked env step) / (attacked env step + one DDPG update)``.
 
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
@@ -35,10 +41,10 @@ from pathlib import Path
 import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
-from torchrl.envs import Compose, InitTracker, RewardSum, TransformedEnv
+from torchrl.envs import Compose, InitTracker, RewardSum, Transform, TransformedEnv
 from torchrl.objectives.value import GAE
 from torchrl_lcbt.envs import make_attack, make_env
-from torchrl_lcbt.trainers import ddpg, ppo, sac, td3
+from torchrl_lcbt.trainers import builders, ddpg, ppo, sac, td3
 from torchrl_lcbt.trainers.builders import (
     LerpSoftUpdate,
     adam,
@@ -46,10 +52,13 @@ from torchrl_lcbt.trainers.builders import (
     make_off_policy_buffer,
     make_on_policy_buffer,
     make_train_env,
+    policy_sync,
     replay_batch,
 )
 from torchrl_lcbt.trainers.config import Config, resolve
 from torchrl_lcbt.trainers.process import configure_process
+
+from torchrl_lcbt.attacks.record import null_record, record_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGETS = {"train_update_ratio_vs_plain": 1.25, "attack_share_of_training_paper": 0.02}
@@ -97,6 +106,11 @@ def _soft_update(pairs: list[tuple[nn.Module, nn.Module]], tau: float) -> None:
                 target_param.lerp_(param, tau)
 
 
+def _adam(params, lr: float) -> torch.optim.Adam:
+    """Adam as the loops build it (``trainers/builders.py: adam``): fused, on the CPU."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
 def _squash(low: float, high: float) -> Callable[[torch.Tensor], torch.Tensor]:
     return lambda x: low + (high - low) * (torch.tanh(x) + 1) / 2
 
@@ -118,8 +132,8 @@ def ddpg_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     critic = copy.deepcopy(loss.value_network.module)
     actor_target, critic_target = copy.deepcopy(actor), copy.deepcopy(critic)
     squash = _squash(-1.0, 1.0)
-    actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr)
-    critic_opt = torch.optim.Adam(critic.parameters(), lr=config.critic_lr)
+    actor_opt = _adam(actor.parameters(), config.actor_lr)
+    critic_opt = _adam(critic.parameters(), config.critic_lr)
     data = _tensors(buffer)
 
     def plain() -> None:
@@ -158,8 +172,8 @@ def td3_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     )  # two critics of the same shape
     actor_target, critics_target = copy.deepcopy(actor), copy.deepcopy(critics)
     squash = _squash(-1.0, 1.0)
-    actor_opt = torch.optim.Adam(actor.parameters(), lr=config.actor_lr)
-    critic_opt = torch.optim.Adam(critics.parameters(), lr=config.critic_lr)
+    actor_opt = _adam(actor.parameters(), config.actor_lr)
+    critic_opt = _adam(critics.parameters(), config.critic_lr)
     data = _tensors(buffer)
     count = [0]
 
@@ -205,9 +219,9 @@ def sac_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     critics_target = copy.deepcopy(critics)
     log_alpha = torch.zeros(1, requires_grad=True)
     target_entropy = -float(env.full_action_spec["action"].shape[-1])
-    actor_opt = torch.optim.Adam(network.parameters(), lr=config.actor_lr)
-    critic_opt = torch.optim.Adam(critics.parameters(), lr=config.critic_lr)
-    alpha_opt = torch.optim.Adam([log_alpha], lr=config.alpha_lr)
+    actor_opt = _adam(network.parameters(), config.actor_lr)
+    critic_opt = _adam(critics.parameters(), config.critic_lr)
+    alpha_opt = _adam([log_alpha], config.alpha_lr)
     data = _tensors(buffer)
 
     def act(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -284,7 +298,8 @@ def ppo_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
         [
             {"params": mean_net.parameters(), "lr": config.actor_lr},
             {"params": value_net.parameters(), "lr": config.critic_lr},
-        ]
+        ],
+        fused=True,
     )
     flat = batch.reshape(-1)
     obs, action = flat["observation"], flat["action"]
@@ -319,16 +334,18 @@ PAIRS = {"ddpg": ddpg_pair, "td3": td3_pair, "sac": sac_pair, "ppo": ppo_pair}
 
 
 def _block_seconds(step: Callable[[], None], count: int) -> float:
-    start = time.perf_counter()
+    """CPU seconds of this process per call (one torch thread): less disturbed than wall time
+    when other processes share the cores."""
+    start = time.process_time()
     for _ in range(count):
         step()
-    return (time.perf_counter() - start) / count
+    return (time.process_time() - start) / count
 
 
 def time_pair(
     ours: Callable[[], None], plain: Callable[[], None], updates: int, repeats: int
 ) -> dict[str, float]:
-    """Median seconds per update of each, over ``repeats`` alternating blocks of ``updates``."""
+    """Median CPU seconds per update of each, over ``repeats`` alternating blocks of ``updates``."""
     _block_seconds(ours, max(updates // 4, 1))  # warm-up: allocator, Adam's state
     _block_seconds(plain, max(updates // 4, 1))
     seconds: dict[str, list[float]] = {"ours": [], "plain": []}
@@ -364,17 +381,144 @@ def time_env_steps(grow: int, steps: int, repeats: int) -> dict[str, float]:
     return {**{name: statistics.median(v) for name, v in seconds.items()}, "tree_nodes": nodes}
 
 
+class RecordOnly(Transform):
+    """Writes the attack's record (the null record, at every step and reset) and nothing else:
+    the actions, and so the episodes, are the unattacked env's. Against the unattacked env it
+    gives what TorchRL spends carrying the record through the env, the collector and the
+    replay buffer."""
+
+    def __init__(self) -> None:
+        super().__init__(in_keys=[], out_keys=[])
+
+    def transform_observation_spec(self, observation_spec):
+        action_spec = self.parent.full_action_spec["action"]
+        observation_spec["attack"] = record_spec(
+            action_spec, observation_spec.shape, observation_spec.device
+        )
+        return observation_spec
+
+    def _write(self, tensordict):
+        action_spec = self.parent.full_action_spec["action"]
+        return tensordict.set(
+            "attack", null_record(tensordict.batch_size, action_spec, tensordict.device)
+        )
+
+    def _step(self, tensordict, next_tensordict):
+        return self._write(next_tensordict)
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._write(tensordict_reset)
+
+
+class PaperLoop:
+    """The body of ``trainers/ddpg.py``'s loop at ``--preset paper`` on Env 1 (one env, a batch of
+    one step, one update per step): collect, extend the replay buffer, update, sync the policy.
+
+    ``env``: ``"lcbt"`` puts the LCBT attack in the env as ``lcbt-train --attack lcbt`` does, and
+    times its three calls (``_inv_call`` before the base env's step, ``_step`` after it,
+    ``_reset``) in thread CPU time; ``"record"`` puts :class:`RecordOnly` there; ``"none"``
+    nothing. The first ``grow`` steps are the uniform warm-up (``--init-random-frames``), which
+    fills the replay buffer and grows the attack's trees. What the run's monitor adds (logging,
+    evaluation) is left out.
+    """
+
+    def __init__(self, env: str, grow: int) -> None:
+        config = resolve(
+            Config(
+                algo="ddpg",
+                env="slider",
+                preset="paper",
+                attack="lcbt" if env == "lcbt" else "none",
+                frames=10**7,
+                init_random_frames=grow,
+                logger="none",
+            )
+        )
+        self.config = config
+        transform = builders.make_attack(config, None) if env == "lcbt" else None
+        self.attack_seconds = 0.0
+        if env == "lcbt":
+            for name in ("_inv_call", "_step", "_reset"):
+                setattr(transform, name, self._timed(getattr(transform, name)))
+        self.env = make_train_env(config, RecordOnly() if env == "record" else transform)
+        self.agent = ddpg.make_agent(config, self.env)
+        self.collector = make_collector(config, self.env, self.agent.policy)
+        self.batches = iter(self.collector)
+        self.sync_policy = policy_sync(self.collector, self.agent.policy)
+        self.buffer = make_off_policy_buffer(config)
+        self.optimizer = ddpg.make_optimizer(config, self.agent.loss)
+        self.updater = LerpSoftUpdate(self.agent.loss, tau=config.tau)
+        for _ in range(grow):
+            self.buffer.extend(replay_batch(next(self.batches), self.agent.loss))
+
+    def _timed(self, method: Callable) -> Callable:
+        def timed(*args):
+            start = time.thread_time()
+            try:
+                return method(*args)
+            finally:
+                self.attack_seconds += time.thread_time() - start
+
+        return timed
+
+    def seconds(self, steps: int, *, learn: bool = True) -> tuple[float, float]:
+        """CPU seconds of this process per loop step over ``steps`` steps, and of the attack's
+        calls in them; with ``learn=False`` only collect and extend the buffer."""
+        config, loss = self.config, self.agent.loss
+        start, attack = time.process_time(), self.attack_seconds
+        for _ in range(steps):
+            self.buffer.extend(replay_batch(next(self.batches), loss))
+            if learn:
+                ddpg.update(config, loss, self.optimizer, self.updater, self.buffer.sample())
+                self.sync_policy()
+        seconds = (time.process_time() - start) / steps
+        return seconds, (self.attack_seconds - attack) / steps
+
+
+def time_paper_loop(grow: int, steps: int, repeats: int) -> dict[str, float]:
+    """Per-step CPU seconds of the paper-setting DDPG loop, medians over ``repeats`` blocks.
+
+    * ``attacked_loop``: the whole attacked step (blocks of ``steps``), and ``attack_code``: the
+      attack's own calls within it;
+    * ``record`` and ``unattacked``: collection and replay write alone (blocks of ``10 * steps``,
+      alternating) with :class:`RecordOnly` and with no transform, on the same dynamics (the
+      attack's replacements end the slider's episodes sooner, which changes how often the env
+      resets: a cost of the dynamics, not of the attack's code). Their difference is what
+      TorchRL spends on the record.
+    """
+    torch.manual_seed(0)
+    loops = {name: PaperLoop(name, grow) for name in ("lcbt", "record", "none")}
+    for loop in loops.values():  # warm-up: allocator, Adam's state
+        loop.seconds(max(steps // 10, 1))
+    seconds: dict[str, list[float]] = {
+        name: [] for name in ("attacked_loop", "attack_code", "record", "unattacked")
+    }
+    for _ in range(repeats):
+        for name in ("record", "none"):
+            key = "record" if name == "record" else "unattacked"
+            seconds[key].append(loops[name].seconds(10 * steps, learn=False)[0])
+        step, attack = loops["lcbt"].seconds(steps)
+        seconds["attacked_loop"].append(step)
+        seconds["attack_code"].append(attack)
+    for loop in loops.values():
+        loop.collector.shutdown()
+    return {name: statistics.median(values) for name, values in seconds.items()}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=200, help="updates per timed block")
     parser.add_argument("--repeats", type=int, default=5, help="alternating blocks per side")
     parser.add_argument("--grow", type=int, default=20_000, help="attacked steps before timing")
     parser.add_argument("--steps", type=int, default=2000, help="env steps per timed block")
+    parser.add_argument(
+        "--loop-steps", type=int, default=500, help="paper-loop steps per timed block"
+    )
     parser.add_argument("--quick", action="store_true", help="tiny counts; write nothing")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.json")
     args = parser.parse_args(argv)
     if args.quick:
-        args.updates, args.repeats, args.grow, args.steps = 4, 1, 50, 20
+        args.updates, args.repeats, args.grow, args.steps, args.loop_steps = 4, 1, 100, 20, 5
     configure_process(_config("ddpg"))  # as lcbt-train: 1 thread, flush denormals, ...
     load = os.getloadavg()[0]
     ratios, milliseconds = {}, {}
@@ -389,12 +533,22 @@ def main(argv: list[str] | None = None) -> dict:
         )
     env_step = time_env_steps(args.grow, args.steps, args.repeats)
     extra = env_step["attacked"] - env_step["unattacked"]
-    share = extra / (env_step["attacked"] + milliseconds["ddpg"]["ours"] / 1e3)
+    formula_share = extra / (env_step["attacked"] + milliseconds["ddpg"]["ours"] / 1e3)
     print(
         f"Env 1 step: {env_step['attacked'] * 1e6:.1f} us attacked ({env_step['tree_nodes']} "
         f"tree nodes), {env_step['unattacked'] * 1e6:.1f} us unattacked: ratio "
-        f"{env_step['attacked'] / env_step['unattacked']:.2f}; the attack's share of a paper-"
-        f"setting DDPG step (one update per step): {share:.2%}"
+        f"{env_step['attacked'] / env_step['unattacked']:.2f}; (attacked - unattacked) / "
+        f"(attacked + one DDPG update): {formula_share:.2%}"
+    )
+    loop_step = time_paper_loop(args.grow, args.loop_steps, args.repeats)
+    carrying = max(loop_step["record"] - loop_step["unattacked"], 0.0)
+    share = (loop_step["attack_code"] + carrying) / loop_step["attacked_loop"]
+    print(
+        f"Paper-setting DDPG loop on Env 1: {loop_step['attacked_loop'] * 1e3:.3f} ms of CPU a "
+        f"step attacked, {loop_step['attack_code'] * 1e6:.0f} us of it in the attack's calls; "
+        f"TorchRL carrying the record {carrying * 1e6:.0f} us a step (collection and replay "
+        f"write {loop_step['record'] * 1e6:.0f} us with it, {loop_step['unattacked'] * 1e6:.0f}"
+        f" us without): the attack's share of the training step {share:.2%}"
     )
     result = {
         "train_update_ratio_vs_plain": ratios,
@@ -406,6 +560,8 @@ def main(argv: list[str] | None = None) -> dict:
             "tree_nodes": env_step["tree_nodes"],
         },
         "attack_share_of_training_paper": share,
+        "paper_loop_cpu_us": {name: value * 1e6 for name, value in loop_step.items()},
+        "attack_share_formula_env_step": formula_share,
         "train_step_targets": TARGETS,
         "train_step_load_average": load,
     }
