@@ -181,8 +181,7 @@ class VehicleTargetPolicy(nn.Module):
         """
         if not (_verdict_rows(observation, action) and norm in (2.0, math.inf)):
             return None
-        from torchrl_lcbt.envs import kernels
-
+        kernels = _kernels()
         out = np.empty(observation.shape[0], dtype=np.int8)
         kernels.far_verdicts(
             observation.numpy(),
@@ -298,15 +297,37 @@ class VehicleTargetPolicy(nn.Module):
 _GATHER_ROWS = 1024
 
 
+_KERNELS: list = []
+
+
+def _kernels():
+    """:mod:`torchrl_lcbt.envs.kernels` (imported on first use: it needs numba)."""
+    if not _KERNELS:
+        from torchrl_lcbt.envs import kernels
+
+        _KERNELS.append(kernels)
+    return _KERNELS[0]
+
+
+_CPU_FLOATS = (torch.float32, torch.float64)
+
+
 def _verdict_rows(observation: torch.Tensor, action: torch.Tensor) -> bool:
-    """Whether :meth:`VehicleTargetPolicy.far_verdicts` takes these states and actions."""
+    """Whether :meth:`VehicleTargetPolicy.far_verdicts` takes these states and actions: CPU
+    float32 or float64 rows ``[N, d]`` of the same shape, no autograd, numba installed (the
+    conditions of :func:`_compiled_rows`, checked with fewer calls)."""
     return (
-        _compiled_rows(observation)
-        and action.device.type == "cpu"
-        and action.dtype in (torch.float32, torch.float64)
-        and action.shape == observation.shape
+        type(observation) is torch.Tensor
+        and type(action) is torch.Tensor
         and observation.ndim == 2
-        and not action.requires_grad
+        and observation.shape == action.shape
+        and observation.shape[1] > 0
+        and observation.dtype in _CPU_FLOATS
+        and action.dtype in _CPU_FLOATS
+        and not (observation.requires_grad or action.requires_grad)
+        and observation.is_cpu
+        and action.is_cpu
+        and numba_available()
     )
 
 

@@ -86,7 +86,8 @@ class FusedBatchStep:
         kernels = _kernels()
         numel = flat_obs.shape[0]
         obs_np, action_np = flat_obs.numpy(), flat_action.numpy()
-        # The record's ids, views of one block: node, cell, step.
+        step_count = self._step_count.numpy()
+        # The record's ids, rows of one block: node, cell, step.
         ids = np.empty((3, numel), dtype=np.int64)
         low, width, last, strides = self.partition._constants_for(flat_obs.device, flat_obs.dtype)[
             4
@@ -94,7 +95,7 @@ class FusedBatchStep:
         bad_action, bad_obs, too_long = kernels.screen(
             obs_np,
             action_np,
-            self._step_count.numpy(),
+            step_count,
             self.lcbt.horizon,
             low,
             width,
@@ -149,6 +150,8 @@ class FusedBatchStep:
             "stepping": self._all_stepping,
             "counts": (loss, cost),
             "fused": True,
+            # What the kernels after the step read: the step counters, cells, nodes, verdicts.
+            "arrays": (step_count, ids[1], ids[0], attacked),
         }
         run.every = True
         run.attack_time += time.perf_counter() - start
@@ -207,13 +210,14 @@ class FusedBatchStep:
         keep = self.update == "auto"
         # numpy's reshape: a view where torch's would be one (a copy otherwise), at a fraction
         # of a torch call's cost.
+        step_count, cells, nodes, attacked = record["arrays"]
         ended = kernels.advance(
-            self._step_count.numpy(),
+            step_count,
             done.numpy().reshape(numel, -1),
             reward.numpy().reshape(numel, -1)[:, 0],
-            record["cell"].numpy(),
-            record["node"].numpy(),
-            record["attacked"].numpy(),
+            cells,
+            nodes,
+            attacked,
             keep,
             *self._buffer_views,
             ended_rows,
