@@ -123,3 +123,28 @@ def test_target_one_state_path_keeps_module_hooks():
     handle.remove()
     assert target._contains_one(obs, action, [0.2]) is True
     assert len(calls) == 1  # without the hook: forward_one, no module call
+
+
+def test_target_policy_hooks_run():
+    """A forward hook on the target module, or a global one, runs when the target set calls it
+    (the direct call is taken only when nothing hooks the module), and the target module's own
+    verdicts are not used then (the hook would not see them)."""
+    from torch.nn.modules.module import register_module_forward_hook
+    from torchrl_lcbt.envs import VehicleTargetPolicy
+
+    policy = VehicleTargetPolicy()
+    targets = TargetActionSet(policy, radius=0.5)
+    obs, action = torch.full((4, 5), 7.0), torch.zeros(4, 5)
+    pytest.importorskip("numba")
+    assert targets._clear_verdicts(obs, action) is not None
+    seen = []
+    for register in (policy.register_forward_hook, register_module_forward_hook):
+        handle = register(lambda module, args, output: seen.append(type(module).__name__))
+        try:
+            targets.target(obs)
+            assert seen == ["VehicleTargetPolicy"]
+            assert targets._clear_verdicts(obs, action) is None
+        finally:
+            handle.remove()
+        seen.clear()
+    assert targets._clear_verdicts(obs, action) is not None

@@ -204,12 +204,6 @@ class TargetActionSet:
 
 _SCALARS = {torch.float32: np.float32, torch.float64: float}
 _MODULE_GLOBALS = nn.modules.module
-_GLOBAL_HOOKS = (
-    "_global_forward_hooks",
-    "_global_forward_pre_hooks",
-    "_global_backward_hooks",
-    "_global_backward_pre_hooks",
-)
 
 
 def _plain_call(module: nn.Module) -> bool:
@@ -230,7 +224,15 @@ def _plain_call(module: nn.Module) -> bool:
         or module._backward_pre_hooks
     ):
         return False
-    if any(getattr(_MODULE_GLOBALS, name, True) for name in _GLOBAL_HOOKS):
+    try:  # the global hooks (a torch without these names takes the regular call)
+        if (
+            _MODULE_GLOBALS._global_forward_hooks
+            or _MODULE_GLOBALS._global_forward_pre_hooks
+            or _MODULE_GLOBALS._global_backward_hooks
+            or _MODULE_GLOBALS._global_backward_pre_hooks
+        ):
+            return False
+    except AttributeError:
         return False
     return torch._C._get_tracing_state() is None
 
