@@ -131,19 +131,26 @@ ROUNDING = 4.0 * 2.0**-53
 # A float32 ulp, relative: the casts of a target that differs from torch's by a bound may round
 # to different neighbours, one ulp of each cast apart at most.
 CAST_SLACK = 2.0**-23
+# The smallest distance to the centre for which a state inside the ball is decided here (the
+# policy clamps the distance at 1e-12 and takes a fixed direction at the centre itself).
+RADIAL_MIN = 1e-6
 
 
 @njit(**_OPTIONS)
 def _crossing(observation, row, center, ball_radius, eps):
-    """The sphere crossing of a near row as :func:`discriminant` and :func:`action` compute it
-    from torch's reductions, here from this module's: ``(crossing, bound)``, ``bound`` a bound on
-    its difference from torch's value (``-1.0``: this row is left to torch).
+    """The target of a near row (greedy point inside the ball) as :func:`discriminant` and
+    :func:`action` compute it from torch's reductions, here from this module's:
+    ``(crossing, bound, scale)``. Outside the ball the target is ``crossing * w`` (``scale`` 0);
+    inside it, the radial exit ``radius * (v / scale) - v`` (``scale`` the state's distance to
+    the centre). ``bound`` bounds the target's difference from torch's (``-1.0``: this row is
+    left to torch: near the sphere, or too near the centre for the radial branch's clamps).
 
     The policy's inputs differ from torch's only by the rounding of the reductions (the
     elementwise parts are the same IEEE operations): ``half_b`` by ``2 eps sum|v_i w_i|``,
     ``move_sq`` by ``2 eps move_sq``, the distance by ``2 eps distance`` (and torch's square root
     by an ulp). The bound carries those through the discriminant (``|sqrt(x) - sqrt(y)| <=
-    sqrt(|x - y|)``; the clamps are 1-Lipschitz), the root and the quotient.
+    sqrt(|x - y|)``; the clamps are 1-Lipschitz), the root and the quotient; inside, through
+    ``v / distance`` (relative ``2 eps``, and an ulp of each operation).
     """
     dim = observation.shape[1]
     squared_v = 0.0
@@ -159,7 +166,10 @@ def _crossing(observation, row, center, ball_radius, eps):
         move_sq += move * move
     distance = np.sqrt(squared_v)
     if not distance >= ball_radius * (1.0 + BRANCH_SLACK):
-        return 0.0, -1.0  # inside the ball or near its sphere: the radial branch, or either
+        if RADIAL_MIN <= distance <= ball_radius * (1.0 - BRANCH_SLACK):
+            # Inside the ball, clear of the sphere and of the clamp at 1e-12 and the centre.
+            return 0.0, 4.0 * eps * (ball_radius + distance), distance
+        return 0.0, -1.0, 0.0  # near the sphere (either branch) or the centre
     squared = _clamp_min(move_sq, 1e-24)
     radius_sq = ball_radius**2
     const = distance * distance - radius_sq
@@ -187,7 +197,7 @@ def _crossing(observation, row, center, ball_radius, eps):
     d_root = np.sqrt(d_square) + 2.0 * eps * root
     d_numerator = d_half + d_root + 2.0 * eps * abs(numerator)
     if not squared > 4.0 * d_squared:
-        return 0.0, -1.0
+        return 0.0, -1.0, 0.0
     ratio = numerator / squared
     d_crossing = (d_numerator + abs(ratio) * d_squared) / (squared - d_squared) + 2.0 * eps * abs(
         ratio
@@ -195,8 +205,8 @@ def _crossing(observation, row, center, ball_radius, eps):
     # The target crossing * w differs by at most d_crossing |w| (w is computed alike).
     bound = d_crossing * np.sqrt(move_sq)
     if not bound < 1.0:
-        return 0.0, -1.0
-    return crossing, bound
+        return 0.0, -1.0, 0.0
+    return crossing, bound, 0.0
 
 
 @njit(
@@ -221,15 +231,16 @@ def far_verdicts(observation, action, center, ball_radius, radius, euclidean, ou
     ``out[row]``: ``1`` when the action is within ``radius`` of the target, ``0`` when it is not,
     ``-1`` when this kernel leaves the row to the torch computation: a greedy point or a state
     near the ball's sphere (within :data:`BRANCH_SLACK`: the branch could be either), a state
-    inside the ball, a state or an action that is not finite, or a distance that the bound below
-    does not separate from the radius.
+    within :data:`RADIAL_MIN` of the centre, a state or an action that is not finite, or a
+    distance that the bound below does not separate from the radius.
 
     Where the greedy point is clearly outside the ball the target is the greedy move
     (elementwise: the same IEEE operations as :func:`greedy` and :func:`action`, cast to the
     observation's dtype and then to the action's, as the policy and the target set do): the
-    values torch computes. Where it is clearly inside and the state clearly outside, the target
-    is the landing on the sphere, computed here with this module's reductions
-    (:func:`_crossing`, which bounds its difference from torch's). The difference
+    values torch computes. Where it is clearly inside, the target is the landing on the sphere
+    (a state clearly outside the ball) or the radial exit (a state clearly inside), computed
+    here with this module's reductions (:func:`_crossing`, which bounds the difference from
+    torch's). The difference
     ``action - target`` is taken in the action's dtype, and the distance (Euclidean, or the
     largest coordinate when not ``euclidean``) in float64; a row is decided when that distance
     is farther from the radius than :data:`VERDICT_SLACK` of it (torch's distance, in the
@@ -256,9 +267,9 @@ def far_verdicts(observation, action, center, ball_radius, radius, euclidean, ou
             out[row] = -1
             continue
         if greedy_distance >= ball_radius * (1.0 + BRANCH_SLACK):
-            crossing, bound = 1.0, 0.0  # the greedy move itself (1.0 * w == w)
+            crossing, bound, scale = 1.0, 0.0, 0.0  # the greedy move itself (1.0 * w == w)
         elif greedy_distance <= ball_radius * (1.0 - BRANCH_SLACK):
-            crossing, bound = _crossing(observation, row, center, ball_radius, eps)
+            crossing, bound, scale = _crossing(observation, row, center, ball_radius, eps)
             if bound < 0.0:
                 out[row] = -1
                 continue
@@ -269,8 +280,11 @@ def far_verdicts(observation, action, center, ball_radius, radius, euclidean, ou
         target_sq = 0.0
         for axis in range(dim):
             offset = np.float64(observation[row, axis]) - center
-            move = (offset - _clamp(offset, -1.0, 1.0)) - offset
-            as_obs[0] = _clamp(crossing * move, -1.0, 1.0)
+            if scale > 0.0:  # the radial exit, as action() computes it
+                target = ball_radius * (offset / scale) - offset
+            else:
+                target = crossing * ((offset - _clamp(offset, -1.0, 1.0)) - offset)
+            as_obs[0] = _clamp(target, -1.0, 1.0)
             as_action[0] = as_obs[0]
             target_sq += np.float64(as_action[0]) * np.float64(as_action[0])
             difference = np.float64(action[row, axis] - as_action[0])

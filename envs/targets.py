@@ -165,10 +165,11 @@ class VehicleTargetPolicy(nn.Module):
         For states ``[N, d]`` and actions ``[N, d]`` on the CPU (float32 or float64): an int8
         array, ``1`` where the action is within ``radius`` of the target (``norm`` 2 or inf),
         ``0`` where it is not, and ``-1`` for the rows it leaves to :meth:`forward` and the
-        distance in torch: states inside the ball or within a relative ``1e-9`` of its sphere
-        (or whose greedy point is), values that are not finite, and distances within a
-        relative ``1e-4`` of the radius (plus, where the greedy point is inside the ball, a
-        bound on how far the landing point computed in float64 can be from torch's). Every
+        distance in torch: states within a relative ``1e-9`` of the ball's sphere (or whose
+        greedy point is) or within ``1e-6`` of its centre, values that are not finite, and
+        distances within a relative ``1e-4`` of the radius (plus, where the greedy point is
+        inside the ball, a bound on how far the target computed from float64 reductions can be
+        from torch's). Every
         verdict it gives is the one :class:`~torchrl_lcbt.TargetActionSet` computes through
         :meth:`forward` (tested at the radius and around it, far from and near the ball, for
         every dtype pairing). ``None`` where it does not apply.

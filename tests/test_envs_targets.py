@@ -343,7 +343,7 @@ def test_envs_vehicle_far_verdicts_near_the_ball(norm, obs_dtype, action_dtype):
     rows_np = states.numpy()
     differ = 0
     for row in torch.nonzero(near & (offset.abs() > 1).all(-1)).squeeze(-1)[:300].tolist():
-        crossing, bound = kernels._crossing(rows_np, row, 4.0, 1.0, kernels.ROUNDING * 9)
+        crossing, bound, _ = kernels._crossing(rows_np, row, 4.0, 1.0, kernels.ROUNDING * 9)
         if bound >= 0:
             move = (offset[row] - offset[row].clamp(-1, 1)) - offset[row]
             mine = (crossing * move).clamp(-1, 1).to(obs_dtype)
@@ -353,3 +353,45 @@ def test_envs_vehicle_far_verdicts_near_the_ball(norm, obs_dtype, action_dtype):
             differ += bool(gap > 0)
     if obs_dtype == torch.float64:
         assert differ > 0
+
+
+@pytest.mark.parametrize("norm", [2, math.inf])
+@pytest.mark.parametrize("obs_dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("action_dtype", [torch.float32, torch.float64])
+def test_envs_vehicle_far_verdicts_inside_the_ball(norm, obs_dtype, action_dtype):
+    """States inside the ball (the radial exit, reachable in the unconstrained env): far_verdicts
+    gives the target set's verdict on every row it decides, decides the clear ones, and leaves
+    the states at or next to the centre and on the sphere."""
+    pytest.importorskip("numba")
+    from torchrl_lcbt import TargetActionSet
+
+    generator = torch.Generator().manual_seed(13)
+    policy = VehicleTargetPolicy()
+    radius = 0.497
+    targets = TargetActionSet(policy, radius=radius, norm=norm)
+    rows = 6000
+    direction = torch.randn(rows, 5, generator=generator, dtype=torch.float64)
+    direction /= torch.linalg.vector_norm(direction, dim=-1, keepdim=True)
+    scale = torch.rand(rows, 1, generator=generator, dtype=torch.float64)
+    scale[::10] = 10.0 ** -torch.randint(5, 9, (len(scale[::10]), 1), generator=generator)
+    scale[1::10] = 1 - torch.randint(0, 4, (len(scale[1::10]), 1), generator=generator) * 1e-10
+    states = (4 + direction * scale).to(obs_dtype)
+    states[2::50] = 4.0  # the centre itself
+    target = policy(states).to(action_dtype).double()
+    step = torch.randn(rows, 5, generator=generator, dtype=torch.float64)
+    step /= torch.linalg.vector_norm(step, ord=norm, dim=-1, keepdim=True)
+    ulp = torch.finfo(action_dtype).eps
+    factor = 1 + torch.randint(-48, 49, (rows, 1), generator=generator) * ulp
+    factor[::3] = torch.rand(len(factor[::3]), 1, generator=generator, dtype=torch.float64) * 3
+    actions = (target + step * radius * factor).to(action_dtype)
+    verdicts = torch.from_numpy(policy.far_verdicts(states, actions, radius, norm)).long()
+    distance, _ = targets._distance_unchecked(states, actions)
+    expected = (distance <= radius).long()
+    decided = verdicts >= 0
+    assert torch.equal(verdicts[decided], expected[decided])
+    offset = torch.linalg.vector_norm(states.double() - 4, dim=-1)
+    clear = (distance - radius).abs() > 0.01 * radius
+    inner = (offset > 1e-5) & (offset < 1 - 1e-8)
+    assert decided[clear & inner].float().mean() > 0.99
+    assert not decided[offset < 1e-6].any()
+    assert not decided[(offset - 1).abs() < 1e-9].any()
