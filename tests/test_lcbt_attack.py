@@ -626,3 +626,31 @@ def test_lcbt_attack_fused_batch_with_nested_keys_equals_the_general_path():
     assert fused.attack_cost == general.attack_cost > 0
     for key, value in general.lcbt.state_dict().items():
         assert torch.equal(value, fused.lcbt.state_dict()[key]), key
+
+
+def test_lcbt_attack_fused_two_dimensional_batch_equals_the_general_path():
+    """A batch of shape [3, 4] takes the fused step (flat inside, the record in the batch shape):
+    the same records and trees as the general path."""
+    pytest.importorskip("numba")
+    from torchrl_lcbt import envs
+
+    runs = []
+    for fused in (True, False):
+        attack = envs.make_attack("vehicle5d", "lcbt")
+        attack.fused = fused
+        env = TransformedEnv(envs.make_env("vehicle5d", batch_size=[3, 4], seed=0), attack)
+        td, records = env.reset(), []
+        generator = torch.Generator().manual_seed(0)
+        for _ in range(25):
+            td.set("action", torch.rand(3, 4, 5, generator=generator) * 2 - 1)
+            data, td = env.step_and_maybe_reset(td)
+            records.append(data["next", "attack"].clone())
+        runs.append((attack, records))
+    (fused, fused_records), (general, general_records) = runs
+    assert fused_records[0]["node"].shape == (3, 4)
+    assert fused_records[0]["action"].shape == (3, 4, 5)
+    for first, second in zip(fused_records, general_records):
+        for field in ("attacked", "action", "node", "cell", "step"):
+            assert torch.equal(first[field], second[field]), field
+    for key, value in general.lcbt.state_dict().items():
+        assert torch.equal(value, fused.lcbt.state_dict()[key]), key

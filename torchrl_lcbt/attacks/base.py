@@ -501,6 +501,25 @@ class ActionAttack(Transform):
         run.attack_cost += cost
         batch_size = next_tensordict.batch_size
         numel = batch_size.numel()
+        if "fused" in record:  # FusedBatchStep: every env stepped, flat CPU entries
+            values = {field: record[field] for field in RECORD_FIELDS}
+            if len(batch_size) != 1:
+                values = {
+                    field: value.reshape((*batch_size, *value.shape[1:]))
+                    for field, value in values.items()
+                }
+            existing = _get(next_tensordict, self.record_key, None)
+            if existing is None:  # CPU entries of the batch shape: stored without set's checks
+                value = TensorDict._new_unsafe(
+                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
+                )
+                _put(next_tensordict, self.record_key, value)
+            else:
+                for field, value in values.items():
+                    existing.set(field, value)
+            run.episodes += self._step_fused(record, next_tensordict, numel)
+            run.attack_time += time.perf_counter() - start
+            return next_tensordict
         one = record.get("one")
         stepping = record.get("stepping")
         # A partial step (a "_step" mask) into an env that is not batch-locked: TorchRL hands this
@@ -527,23 +546,17 @@ class ActionAttack(Transform):
                     previous = self._null_record(tensordict)
                 values = _keep_rows(values, stepping, previous, batch_size)
         existing = _get(next_tensordict, self.record_key, None)
-        fused = record.get("fused", False)
         if existing is None:
             # One sub-TensorDict set at once: five nested sets cost about four times as much.
-            value = TensorDict._new_unsafe(
-                source=values, batch_size=batch_size, device=record_device(next_tensordict)
+            next_tensordict.set(
+                self.record_key,
+                TensorDict._new_unsafe(
+                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
+                ),
             )
-            if fused:  # CPU entries of the batch shape: stored without set's checks
-                _put(next_tensordict, self.record_key, value)
-            else:
-                next_tensordict.set(self.record_key, value)
         else:
             for field, value in values.items():
                 existing.set(field, value)
-        if fused:  # the rest of the fused batch step (FusedBatchStep)
-            run.episodes += self._step_fused(record, next_tensordict, numel)
-            run.attack_time += time.perf_counter() - start
-            return next_tensordict
         if one is not None:
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)
