@@ -164,13 +164,19 @@ def write_report(results: dict, summary: dict, docs: Path) -> None:
     for key, (target, test) in TARGETS.items():
         if key in summary:
             value = summary[key]
-            lines.append(
-                f"| `{key}` | {value:.4g} | {target} | {'yes' if test(value) else '**no**'} |"
-            )
+            shown, met = f"{value:.4g}", test(value)
+            # A collection ratio counts as met only when the ratio per CPU second meets it too:
+            # on a shared machine the wall-time rates of the two runs are disturbed unequally.
+            cpu_key = key.replace("collection_ratio_", "collection_cpu_ratio_")
+            if cpu_key != key and cpu_key in summary:
+                shown += f" (per CPU second {summary[cpu_key]:.4g})"
+                met = met and test(summary[cpu_key])
+            lines.append(f"| `{key}` | {shown} | {target} | {'yes' if met else '**no**'} |")
     lines += [
         "",
         "`batched_256_us_per_env_step` is the larger of Env 1 and Env 3; "
-        "`env3_time_ratio_vs_baseline` is read at the largest tree size of the run.",
+        "`env3_time_ratio_vs_baseline` is read at the largest tree size of the run; a collection "
+        "ratio is met when both its wall-time and its per-CPU-second figures are.",
         "",
         "## One env: microseconds per step against tree size",
         "",
