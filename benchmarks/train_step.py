@@ -22,7 +22,7 @@ Two measurements, each against a baseline run in this same process:
 
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
-    python benchmarks/train_step.py            # about two minutes on an idle core
+    python benchmarks/train_step.py            # about ten minutes (load 2.5 on 2 cores)
     python benchmarks/train_step.py --quick    # a few seconds: a smoke run, writes nothing
 """
 
