@@ -385,10 +385,12 @@ class RecordOnly(Transform):
     """Writes the attack's record (the null record, at every step and reset) and nothing else:
     the actions, and so the episodes, are the unattacked env's. Against the unattacked env it
     gives what TorchRL spends carrying the record through the env, the collector and the
-    replay buffer."""
+    replay buffer. The record is built once and set as it is, so that building it (which the
+    attack's own calls already count) is not counted twice."""
 
     def __init__(self) -> None:
         super().__init__(in_keys=[], out_keys=[])
+        self._record = None
 
     def transform_observation_spec(self, observation_spec):
         action_spec = self.parent.full_action_spec["action"]
@@ -398,10 +400,10 @@ class RecordOnly(Transform):
         return observation_spec
 
     def _write(self, tensordict):
-        action_spec = self.parent.full_action_spec["action"]
-        return tensordict.set(
-            "attack", null_record(tensordict.batch_size, action_spec, tensordict.device)
-        )
+        if self._record is None:
+            action_spec = self.parent.full_action_spec["action"]
+            self._record = null_record(tensordict.batch_size, action_spec, tensordict.device)
+        return tensordict.set("attack", self._record)
 
     def _step(self, tensordict, next_tensordict):
         return self._write(next_tensordict)
