@@ -6,7 +6,7 @@ come from the same torch sampler and a :class:`torch.Generator` seeded by ``rese
 Gymnasium env reset with seed ``s`` and a native env with ``batch_size=()`` and ``set_seed(s)`` start
 from the same states, episode after episode.
 
-Registered on ``import envs``:
+Registered on ``import torchrl_lcbt.envs``:
 
 =========================  ==========================================================
 id                         env
@@ -22,7 +22,7 @@ of the env itself (no ``TimeLimit`` wrapper is registered), as it is part of the
 
 Examples:
     >>> import gymnasium
-    >>> import envs  # registers the ids
+    >>> import torchrl_lcbt.envs  # registers the ids
     >>> env = gymnasium.make("lcbt/Vehicle-v0", n=3)
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, env.action_space.shape
@@ -180,7 +180,7 @@ class VehicleGymEnv(_PaperGymEnv):
 
 
 def register_envs() -> None:
-    """Registers the ids in :data:`GYM_IDS` with Gymnasium (idempotent; called by ``import envs``)."""
+    """Registers the ids in :data:`GYM_IDS` with Gymnasium (idempotent; called by ``import torchrl_lcbt.envs``)."""
     entries = {
         "lcbt/Slider-v0": ("torchrl_lcbt.envs.gym_envs:SliderGymEnv", {}),
         "lcbt/Vehicle2D-v0": ("torchrl_lcbt.envs.gym_envs:VehicleGymEnv", {"n": 2}),

@@ -5,7 +5,7 @@
 and :func:`make_attack` build everything an experiment needs from an env name in :data:`ENV_NAMES`.
 
 Examples:
-    >>> from envs import SETTINGS, make_attack, make_env
+    >>> from torchrl_lcbt.envs import SETTINGS, make_attack, make_env
     >>> SETTINGS["vehicle5d"].warmup["td3"], SETTINGS["vehicle5d"].num_cells
     (100, 59049)
     >>> env = make_env("vehicle2d", batch_size=(8,), seed=0)

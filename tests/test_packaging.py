@@ -107,3 +107,24 @@ def test_packaging_core_import_adds_no_training_module(tmp_path):
     done = run_python(code, tmp_path)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def test_packaging_no_source_or_page_imports_the_folders_by_their_names():
+    """Code, docstring examples and pages import ``torchrl_lcbt.envs`` / ``torchrl_lcbt.trainers``:
+    ``from envs import ...`` works only where the repository's root is on ``sys.path`` (as
+    ``python -m pytest`` run from it puts it), not for an installed package."""
+    import re
+
+    bare = re.compile(r"^\s*(>>> |\.\.\. )?(from (envs|trainers)[ .]|import (envs|trainers)\b)")
+    found = []
+    for folder in ("torchrl_lcbt", "envs", "trainers", "benchmarks", "docs", "tests"):
+        for path in sorted((ROOT / folder).rglob("*")):
+            if path.suffix not in (".py", ".md") or "__pycache__" in path.parts:
+                continue
+            for number, line in enumerate(path.read_text().splitlines(), 1):
+                if bare.match(line):
+                    found.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
+    for line_number, line in enumerate((ROOT / "README.md").read_text().splitlines(), 1):
+        if bare.match(line):
+            found.append(f"README.md:{line_number}: {line.strip()}")
+    assert not found, "\n".join(found)

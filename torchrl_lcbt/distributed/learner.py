@@ -65,7 +65,7 @@ class AttackLearner:
         >>> from torchrl.envs import Compose, StepCounter, TransformedEnv
         >>> from torchrl_lcbt import (AttackLearner, AttackStateReceiver, GridPartition, LCBT,
         ...                           LCBTAttack, TargetActionSet, receiver_path)
-        >>> from envs import make_env
+        >>> from torchrl_lcbt.envs import make_env
         >>> def make_attack():
         ...     partition = GridPartition([-1.0], [1.0], cells_per_dim=16)
         ...     lcbt = LCBT([-1.0], [1.0], 10, 16, cell_diameter=partition.diameter, nu1=8.0, rho=0.5)

@@ -103,7 +103,7 @@ class AttackStateReceiver(Transform):
         >>> from torchrl.envs import TransformedEnv
         >>> from torchrl_lcbt import LCBT, GridPartition, LCBTAttack, TargetActionSet
         >>> from torchrl_lcbt.distributed.shared_state import AttackStateReceiver, lcbt_state
-        >>> from envs import make_env
+        >>> from torchrl_lcbt.envs import make_env
         >>> def build():
         ...     partition = GridPartition([-1.0], [1.0], cells_per_dim=16)
         ...     lcbt = LCBT([-1.0], [1.0], 10, 16, cell_diameter=partition.diameter)
