@@ -508,15 +508,8 @@ class ActionAttack(Transform):
                     field: value.reshape((*batch_size, *value.shape[1:]))
                     for field, value in values.items()
                 }
-            existing = _get(next_tensordict, self.record_key, None)
-            if existing is None:  # CPU entries of the batch shape: stored without set's checks
-                value = TensorDict._new_unsafe(
-                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
-                )
-                _put(next_tensordict, self.record_key, value)
-            else:
-                for field, value in values.items():
-                    existing.set(field, value)
+            # CPU entries of the batch shape: stored without set's checks
+            self._write_record(next_tensordict, values, unchecked=True)
             run.episodes += self._step_fused(record, next_tensordict, numel)
             run.attack_time += time.perf_counter() - start
             return next_tensordict
@@ -545,18 +538,7 @@ class ActionAttack(Transform):
                 if previous is None:
                     previous = self._null_record(tensordict)
                 values = _keep_rows(values, stepping, previous, batch_size)
-        existing = _get(next_tensordict, self.record_key, None)
-        if existing is None:
-            # One sub-TensorDict set at once: five nested sets cost about four times as much.
-            next_tensordict.set(
-                self.record_key,
-                TensorDict._new_unsafe(
-                    source=values, batch_size=batch_size, device=record_device(next_tensordict)
-                ),
-            )
-        else:
-            for field, value in values.items():
-                existing.set(field, value)
+        self._write_record(next_tensordict, values, unchecked=False)
         if one is not None:
             # One environment (_inv_one): the reward and done as Python scalars.
             reward = next_tensordict.get(self.parent.reward_key)
@@ -598,6 +580,30 @@ class ActionAttack(Transform):
         run.episodes += ended
         run.attack_time += time.perf_counter() - start
         return next_tensordict
+
+    def _write_record(
+        self, next_tensordict: TensorDictBase, values: dict[str, torch.Tensor], unchecked: bool
+    ) -> None:
+        """Writes the step's record entries ``values`` (in the batch shape) under ``record_key``.
+
+        Where the record is absent it is set as one sub-TensorDict (five nested sets cost about
+        four times as much); ``unchecked`` stores it without ``set``'s checks (:func:`_put`: CPU
+        entries made in the batch shape). Where it exists, each entry is ``set``.
+        """
+        existing = _get(next_tensordict, self.record_key, None)
+        if existing is None:
+            value = TensorDict._new_unsafe(
+                source=values,
+                batch_size=next_tensordict.batch_size,
+                device=record_device(next_tensordict),
+            )
+            if unchecked:
+                _put(next_tensordict, self.record_key, value)
+            else:
+                next_tensordict.set(self.record_key, value)
+        else:
+            for field, value in values.items():
+                existing.set(field, value)
 
     def _reset(
         self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase
