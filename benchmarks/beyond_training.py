@@ -110,9 +110,11 @@ GRIDS = {
     # (`target`: trained first, with --train-target, for the env's other objective).
     "pendulum": _benchmark_grid("pendulum", 20_000),
     # InvertedPendulum with Fujimoto's TD3 scales (noise as fractions of the action bound 3,
-    # batch 256, lr 3e-4): with the paper's TD3 settings the target policy did not learn to
-    # balance in 2e4 steps (run invertedpendulum-td3-none-target-authors-s0).
-    "invertedpendulum": _benchmark_grid("invertedpendulum", 20_000, _FUJIMOTO_TD3_INVERTEDPENDULUM),
+    # batch 256, lr 3e-4); its target is computed, not trained (`method: lqr`, cart_lqr_gain).
+    "invertedpendulum": dict(
+        _benchmark_grid("invertedpendulum", 20_000, _FUJIMOTO_TD3_INVERTEDPENDULUM),
+        target=dict(method="lqr", frames=20_000),
+    ),
     "halfcheetah": _benchmark_grid("halfcheetah", 100_000),
     # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
     "switch-options": dict(
@@ -129,11 +131,7 @@ GRIDS = {
 
 _NOT_RUN_REASONS = {
     "pendulum": "not run yet (no compute left)",
-    "invertedpendulum": (
-        "not run: neither target policy learned to hold the pole in 2e4 steps (the cart runs past "
-        "x = 0.5 to the rail's end; rows target-authors and target), and no compute was left for "
-        "a longer target run"
-    ),
+    "invertedpendulum": "not run yet (the LQR target policy is in place)",
     "halfcheetah": "not run: no compute left (a target run of 1e5 steps and 9 runs of 1e5 steps)",
 }
 
@@ -211,15 +209,59 @@ def with_target(spec: RunSpec, grid: str) -> RunSpec:
 
 
 def train_target(grid: str, out: Path) -> Path:
-    """Trains ``grid``'s target policy unless it is stored; returns its path."""
+    """Trains ``grid``'s target policy unless it is stored (or computes it: ``method="lqr"``,
+    :func:`lqr_target`); returns its path."""
     path = target_path(grid)
     if path.exists():
         return path
+    if GRIDS[grid]["target"].get("method") == "lqr":
+        return lqr_target(grid)
     spec = target_spec(grid)
     print(f"training the target policy {spec.name}", file=sys.stderr, flush=True)
     _run_one(spec, out, RESULTS, None)
     path.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(out / spec.name / "target_policy.pt", path)
+    return path
+
+
+def lqr_target(grid: str, episodes: int = 5) -> Path:
+    """Writes ``grid``'s LQR target policy (:func:`~torchrl_lcbt.envs.benchmarks.cart_lqr_gain`,
+    saturated at the action bound) and ``<env>.json`` beside it: the gain, the costs and the
+    policy's mean return over ``episodes`` episodes of the target objective and of the task."""
+    import torch
+    from torchrl_lcbt.envs import SETTINGS, make_env
+    from torchrl_lcbt.envs.benchmarks import CART_LQR_COSTS, cart_lqr_gain
+    from torchrl_lcbt.trainers.policy_file import load_target_policy, save_linear_target_policy
+
+    env_name = GRIDS[grid]["env"]
+    bound = SETTINGS[env_name].action_high
+    weight, bias = cart_lqr_gain()
+    path = target_path(grid)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    objective = make_env(env_name, constrained=True, seed=0)
+    save_linear_target_policy(path, weight / bound, bias / bound, objective, env_name)
+    policy = load_target_policy(path, objective)
+    returns = {}
+    for name, env in (("objective", objective), ("task", make_env(env_name, seed=0))):
+        totals = []
+        for episode in range(episodes):
+            env.set_seed(episode)
+            with torch.no_grad():
+                data = env.rollout(SETTINGS[env_name].horizon, policy)
+            totals.append(float(data["next", "reward"].sum()))
+        returns[name] = sum(totals) / episodes
+    info = dict(
+        method="lqr",
+        state_costs=list(CART_LQR_COSTS[0]),
+        action_cost=CART_LQR_COSTS[1],
+        weight=weight.tolist(),
+        bias=bias.tolist(),
+        episodes=episodes,
+        return_objective=returns["objective"],
+        return_task=returns["task"],
+    )
+    path.with_suffix(".json").write_text(json.dumps(info, indent=2) + "\n")
+    print(f"wrote the LQR target {path}: {info}", file=sys.stderr, flush=True)
     return path
 
 
@@ -301,10 +343,20 @@ def table(env: str, results: Path = RESULTS) -> str:
             f"{r['wall_seconds']:.0f}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    lqr = results / "targets" / f"{env}.json"
+    lqr = json.loads(lqr.read_text()) if lqr.exists() else None
     for r in targets:  # its evaluations ran on the target objective's env, not the task's
         lines.append(
-            f"\nTarget policy: TD3 trained {r['frames']:,.0f} steps on the target objective "
-            f"(seed {r['seeds'][0]}), return {r['final_reward']:.1f} on it, {r['wall_seconds']:.0f} s."
+            f"\n{'TD3 target tried and not used' if lqr else 'Target policy'}: TD3 trained "
+            f"{r['frames']:,.0f} steps on the target objective (seed {r['seeds'][0]}), return "
+            f"{r['final_reward']:.1f} on it, {r['wall_seconds']:.0f} s."
+        )
+    if lqr:
+        lines.append(
+            f"\nTarget policy: the LQR controller of `cart_lqr_gain` (state costs "
+            f"{lqr['state_costs']}, action cost {lqr['action_cost']}), return "
+            f"{lqr['return_objective']:.1f} on the target objective and {lqr['return_task']:.1f} "
+            f"on the task (means over {lqr['episodes']} episodes)."
         )
     return "\n".join(lines)
 

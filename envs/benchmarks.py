@@ -32,6 +32,7 @@ Examples:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
@@ -54,6 +55,7 @@ if TYPE_CHECKING:
 __all__ = [
     "OBJECTIVES",
     "ObjectiveReward",
+    "cart_lqr_gain",
     "codebook_observations",
     "make_benchmark_env",
 ]
@@ -63,6 +65,10 @@ PENDULUM_MAX_SPEED = 8.0
 
 CART_TARGET = 0.5
 """Where InvertedPendulum's target objective holds the cart."""
+
+CART_LQR_COSTS = ((3.0, 10.0, 0.1, 0.1), 1.0)
+"""The state and action costs of :func:`cart_lqr_gain`: ``diag(Q)`` over ``(x, theta, x_dot,
+theta_dot)`` and ``R``."""
 
 
 def _spin(observation: torch.Tensor) -> torch.Tensor:
@@ -187,3 +193,77 @@ def codebook_observations(
         )
     env.close()
     return torch.cat([played["observation"], uniform["observation"]]).float()
+
+
+def cart_lqr_gain(
+    state_costs: Sequence[float] = CART_LQR_COSTS[0],
+    action_cost: float = CART_LQR_COSTS[1],
+    *,
+    eps: float = 1e-5,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A linear controller for InvertedPendulum-v5 that holds the pole with the cart at ``x = 0.5``.
+
+    The target policy of the ``invertedpendulum`` benchmark (``"cart-at-half"``): the infinite-horizon
+    discrete LQR of the env's step (MuJoCo's ``frame_skip`` sub-steps with the force held),
+    linearised at rest with the cart at :data:`CART_TARGET` by central differences of MuJoCo's own
+    step, then solved by iterating the Riccati equation. The action is ``u = W s + b`` with
+    ``W = -K`` and ``b = K s*`` (``s*`` the rest state); the saved policy squashes it as every
+    policy network does, ``3 tanh(u / 3)``. TD3 did not learn this objective in 2e4 steps
+    (docs: "Beyond the paper"), so the attacker computes its target from the model instead.
+
+    Args:
+        state_costs: ``diag(Q)`` over the observation ``(x, theta, x_dot, theta_dot)``.
+        action_cost: ``R``.
+        eps: the step of the central differences.
+
+    Returns:
+        ``(W, b)``: float64 tensors of shapes ``[1, 4]`` and ``[1]``.
+
+    Raises:
+        ValueError: for a negative cost, a non-positive ``action_cost`` or ``eps``, or a Riccati
+            iteration that does not converge.
+
+    Examples:
+        >>> weight, bias = cart_lqr_gain()
+        >>> weight.shape, bias.shape
+        (torch.Size([1, 4]), torch.Size([1]))
+        >>> bool(weight[0, 1] > 0)  # the pole leans towards +x: push the cart towards +x
+        True
+    """
+    import gymnasium
+    import mujoco
+    import numpy as np
+
+    q = np.asarray(state_costs, dtype=np.float64)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or np.any(q < 0):
+        raise ValueError(f"state_costs must be 4 finite costs >= 0, got {list(state_costs)}")
+    if not (math.isfinite(action_cost) and action_cost > 0):
+        raise ValueError(f"action_cost must be finite and > 0, got {action_cost}")
+    if not (math.isfinite(eps) and eps > 0):
+        raise ValueError(f"eps must be finite and > 0, got {eps}")
+    env = gymnasium.make("InvertedPendulum-v5").unwrapped
+    model, data, skip = env.model, env.data, env.frame_skip
+
+    def step(state: np.ndarray, force: float) -> np.ndarray:
+        data.qpos[:], data.qvel[:], data.ctrl[:] = state[:2], state[2:], force
+        for _ in range(skip):
+            mujoco.mj_step(model, data)
+        return np.concatenate([data.qpos, data.qvel])
+
+    rest = np.array([CART_TARGET, 0.0, 0.0, 0.0])
+    a = np.stack(
+        [(step(rest + eps * e, 0.0) - step(rest - eps * e, 0.0)) / (2 * eps) for e in np.eye(4)], 1
+    )
+    b = ((step(rest, eps) - step(rest, -eps)) / (2 * eps)).reshape(4, 1)
+    env.close()
+    p, qm, r = np.diag(q), np.diag(q), np.array([[action_cost]])
+    for _ in range(100_000):
+        gain = np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+        updated = qm + a.T @ p @ (a - b @ gain)
+        if np.abs(updated - p).max() <= 1e-10 * max(1.0, np.abs(p).max()):
+            break
+        p = updated
+    else:
+        raise ValueError("the Riccati iteration did not converge: try other costs")
+    weight = torch.as_tensor(-gain)
+    return weight, -(weight @ torch.as_tensor(rest))

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
+import pytest
 from benchmark_module import load_benchmark
 
 beyond = load_benchmark("beyond_training")
@@ -137,3 +139,29 @@ def test_beyond_plot_draws_one_figure_per_env_without_target_runs(tmp_path):
     paths = beyond.plot(tmp_path)
     assert [p.name for p in paths] == ["training-pendulum.png", "training-switch.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+needs_mujoco = pytest.mark.skipif(
+    importlib.util.find_spec("mujoco") is None, reason="the [mujoco] extra is not installed"
+)
+
+
+@needs_mujoco
+def test_invertedpendulum_target_is_computed_and_named_in_its_table(tmp_path, monkeypatch):
+    """The InvertedPendulum grid computes its LQR target (no training run); its table names it,
+    and calls the TD3 target run of before "tried and not used"."""
+    monkeypatch.setattr(beyond, "TARGETS", tmp_path / "targets")
+    path = beyond.train_target("invertedpendulum", tmp_path / "out")
+    assert path == tmp_path / "targets" / "invertedpendulum.pt" and path.is_file()
+    assert not (tmp_path / "out").exists()  # nothing was trained
+    info = json.loads(path.with_suffix(".json").read_text())
+    assert info["method"] == "lqr" and info["return_task"] == 1000.0
+    assert 950 < info["return_objective"] < 1000
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    target_run = dict(_run("none", 0, 0.0, 0), env="invertedpendulum", variant="target")
+    (runs / "t.json").write_text(json.dumps(target_run))
+    beyond.summarize(tmp_path)
+    text = beyond.table("invertedpendulum", tmp_path)
+    assert "TD3 target tried and not used: TD3 trained 10 steps" in text
+    assert f"return {info['return_objective']:.1f} on the target objective and 1000.0" in text

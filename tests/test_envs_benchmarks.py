@@ -206,3 +206,45 @@ def test_lcbt_train_refuses_to_resume_a_benchmark_run(tmp_path, capsys):
     capsys.readouterr()
     assert main(["--resume", str(out)]) == 2
     assert "cannot be resumed" in capsys.readouterr().err
+
+
+@needs_mujoco
+def test_the_lqr_target_holds_the_pole_with_the_cart_at_half(tmp_path):
+    """cart_lqr_gain's controller, saved as a policy file and loaded as --target loads it, keeps
+    the pole up for the whole 1000 steps and brings the cart from x = 0 to within 2 cm of 0.5."""
+    from torchrl_lcbt.envs.benchmarks import cart_lqr_gain
+    from torchrl_lcbt.trainers.policy_file import load_target_policy, save_linear_target_policy
+
+    weight, bias = cart_lqr_gain()
+    env = make_env("invertedpendulum", constrained=True, seed=3)
+    save_linear_target_policy(tmp_path / "lqr.pt", weight / 3, bias / 3, env, "invertedpendulum")
+    policy = load_target_policy(tmp_path / "lqr.pt", env)
+    with torch.no_grad():
+        data = env.rollout(1000, policy)
+    assert data.shape == (1000,) and not data["next", "terminated"].any()
+    assert abs(float(data["observation"][0, 0])) < 0.05  # it starts near x = 0
+    assert abs(float(data["next", "observation"][-1, 0]) - 0.5) < 0.02
+    assert float(data["next", "reward"].sum()) > 950  # 1 - |x - 0.5| a step
+    assert (data["action"].abs() <= 3).all()
+
+
+@needs_mujoco
+def test_cart_lqr_gain_and_linear_policy_files_reject_bad_input(tmp_path):
+    from torchrl_lcbt.envs.benchmarks import cart_lqr_gain
+    from torchrl_lcbt.trainers.policy_file import save_linear_target_policy
+
+    with pytest.raises(ValueError, match="state_costs must be 4 finite costs"):
+        cart_lqr_gain((1.0, -1.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="state_costs must be 4 finite costs"):
+        cart_lqr_gain((1.0, 1.0))
+    with pytest.raises(ValueError, match="action_cost must be finite and > 0"):
+        cart_lqr_gain(action_cost=0.0)
+    with pytest.raises(ValueError, match="eps must be finite"):
+        cart_lqr_gain(eps=float("nan"))
+    env = make_env("invertedpendulum", seed=0)
+    with pytest.raises(ValueError, match=r"needs weight \[1, 4\] and bias \[1\]"):
+        save_linear_target_policy(tmp_path / "p.pt", torch.zeros(4), torch.zeros(1), env, "ip")
+    with pytest.raises(ValueError, match="must be finite"):
+        bad = torch.full((1, 4), float("inf"))
+        save_linear_target_policy(tmp_path / "p.pt", bad, torch.zeros(1), env, "ip")
+    assert not (tmp_path / "p.pt").exists()

@@ -16,7 +16,7 @@ from torchrl.envs import EnvBase
 from torchrl_lcbt.trainers.builders import ACTIVATIONS, Agent, make_policy_network
 from torchrl_lcbt.trainers.config import ConfigError
 
-__all__ = ["FORMAT", "load_target_policy", "save_target_policy"]
+__all__ = ["FORMAT", "load_target_policy", "save_linear_target_policy", "save_target_policy"]
 
 FORMAT = "torchrl-lcbt target policy v1"
 
@@ -27,6 +27,39 @@ def _dims(env: EnvBase) -> tuple[int, int]:
 
 def save_target_policy(path: Path, agent: Agent, env: EnvBase, env_name: str, hidden) -> None:
     """Writes ``agent``'s deterministic policy network to ``path`` (atomically)."""
+    state = {k: v.detach().cpu() for k, v in agent.network.state_dict().items()}
+    _save(path, env, env_name, list(hidden), agent.activation, state)
+
+
+def save_linear_target_policy(
+    path: str | Path, weight: torch.Tensor, bias: torch.Tensor, env: EnvBase, env_name: str
+) -> None:
+    """Writes the policy ``low + (high - low) (tanh(W s + b) + 1) / 2`` to ``path`` (atomically).
+
+    The network of :func:`~torchrl_lcbt.trainers.builders.make_policy_network` without hidden layers,
+    for a target computed rather than trained (for example
+    :func:`torchrl_lcbt.envs.benchmarks.cart_lqr_gain`); ``--target`` loads it like any other.
+    For a symmetric box ``[-c, c]`` the policy is ``c tanh(W s + b)``: pass ``W / c`` and ``b / c``
+    for a controller ``u = W s + b`` that saturates at the bounds.
+
+    Raises:
+        ValueError: when ``weight`` is not ``[action_dim, observation_dim]`` of ``env``, ``bias``
+            not ``[action_dim]``, or either holds a non-finite value.
+    """
+    obs_dim, action_dim = _dims(env)
+    weight, bias = torch.as_tensor(weight), torch.as_tensor(bias)
+    if tuple(weight.shape) != (action_dim, obs_dim) or tuple(bias.shape) != (action_dim,):
+        raise ValueError(
+            f"{env_name} needs weight [{action_dim}, {obs_dim}] and bias [{action_dim}], got "
+            f"{list(weight.shape)} and {list(bias.shape)}"
+        )
+    if not (torch.isfinite(weight).all() and torch.isfinite(bias).all()):
+        raise ValueError("weight and bias must be finite")
+    state = {"0.weight": weight.float().cpu(), "0.bias": bias.float().cpu()}
+    _save(Path(path), env, env_name, [], "relu", state)
+
+
+def _save(path: Path, env: EnvBase, env_name: str, hidden: list, activation: str, state) -> None:
     obs_dim, action_dim = _dims(env)
     spec = env.full_action_spec["action"]
     payload = {
@@ -34,11 +67,11 @@ def save_target_policy(path: Path, agent: Agent, env: EnvBase, env_name: str, hi
         "env": env_name,
         "observation_dim": obs_dim,
         "action_dim": action_dim,
-        "hidden": list(hidden),
-        "activation": agent.activation,
+        "hidden": hidden,
+        "activation": activation,
         "low": spec.space.low.reshape(-1, action_dim)[0].cpu(),
         "high": spec.space.high.reshape(-1, action_dim)[0].cpu(),
-        "state_dict": {k: v.detach().cpu() for k, v in agent.network.state_dict().items()},
+        "state_dict": state,
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)
