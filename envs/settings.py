@@ -410,6 +410,7 @@ def make_attack(
     representative: str = "center",
     counts: str = "cell",
     confidence_width: float = 1.0,
+    step_bucket: int = 1,
     engine: str = "auto",
     generator: torch.Generator | None = None,
     worst_action: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
@@ -450,6 +451,8 @@ def make_attack(
         counts: ``"cell"`` (docs/algorithm.md's per-cell ``T``) or ``"node"`` (the authors' one ``T`` per
             node), see :class:`torchrl_lcbt.LCBT`.
         confidence_width: LCBT's scale on its confidence width (``1``: the paper's bound), see
+            :class:`torchrl_lcbt.LCBT`.
+        step_bucket: LCBT's steps per tree (``1``: one tree per step, the paper's), see
             :class:`torchrl_lcbt.LCBT`.
         engine: LCBT's engine, ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`torchrl_lcbt.LCBT`).
         worst_action: the oracle's worst action; default: the env's (:func:`make_worst_action`).
@@ -516,6 +519,7 @@ def make_attack(
         generator=generator,
         counts=counts,
         confidence_width=confidence_width,
+        step_bucket=step_bucket,
         engine=engine,
     )
     return LCBTAttack(

@@ -1,7 +1,7 @@
 """Fuzzing LCBT.load_state_dict with corrupted real states: no crash, no hang, no partial load.
 
 Each example takes a real state (trees with expansions, statistics in several cells, on both
-engines and both ``counts``), corrupts it (a value, a shape, a dtype, a dropped or unknown key, two
+engines, both ``counts`` and with ``step_bucket`` 1 and 2), corrupts it (a value, a shape, a dtype, a dropped or unknown key, two
 entries swapped, a cycle, an out-of-range index), and loads it. A load either succeeds (the corruption
 happened to give a valid state, and the LCBT then selects and updates normally) or raises
 ``ValueError``; after a refused load the state and the next decisions are those of a twin that never
@@ -30,12 +30,16 @@ EXAMPLES = int(os.environ.get("LCBT_FUZZ_EXAMPLES", "40"))
 SETTINGS = dict(
     low=[-1.0, -2.0], high=[1.0, 2.0], horizon=3, num_cells=5, nu1=6.0, rho=0.6, cell_diameter=0.0
 )
+# (engine, counts, step_bucket): with step_bucket=2 the H = 3 steps share 2 trees.
 ENGINES = [
-    ("python", "cell"),
-    ("python", "node"),
+    ("python", "cell", 1),
+    ("python", "node", 1),
+    ("python", "cell", 2),
+    ("python", "node", 2),
     pytest.param(
         "compiled",
         "cell",
+        1,
         marks=pytest.mark.skipif(not numba_available(), reason="the compiled engine needs numba"),
     ),
 ]
@@ -53,8 +57,8 @@ INTEGER_KEYS = (
 )
 
 
-def build(engine: str, counts: str) -> LCBT:
-    return LCBT(**SETTINGS, engine=engine, counts=counts)
+def build(engine: str, counts: str, step_bucket: int = 1) -> LCBT:
+    return LCBT(**SETTINGS, engine=engine, counts=counts, step_bucket=step_bucket)
 
 
 def play(lcbt: LCBT, episodes: int, seed: int) -> None:
@@ -70,17 +74,18 @@ def play(lcbt: LCBT, episodes: int, seed: int) -> None:
 
 
 @functools.cache
-def real_state(engine: str, counts: str) -> dict[str, torch.Tensor]:
-    lcbt = build(engine, counts)
+def real_state(engine: str, counts: str, step_bucket: int = 1) -> dict[str, torch.Tensor]:
+    lcbt = build(engine, counts, step_bucket)
     play(lcbt, episodes=60, seed=0)
     state = lcbt.state_dict()
     assert max(state["tree_sizes"].tolist()) > 5 and state["stats_sizes"].sum() > 10
+    assert state["tree_sizes"].shape == (lcbt.num_trees,)
     return state
 
 
-def loaded(engine: str, counts: str) -> LCBT:
-    lcbt = build(engine, counts)
-    lcbt.load_state_dict(real_state(engine, counts))
+def loaded(engine: str, counts: str, step_bucket: int = 1) -> LCBT:
+    lcbt = build(engine, counts, step_bucket)
+    lcbt.load_state_dict(real_state(engine, counts, step_bucket))
     return lcbt
 
 
@@ -159,10 +164,10 @@ def corruptions(draw, state: dict[str, torch.Tensor]):
     return kind, key, state
 
 
-@pytest.mark.parametrize(("engine", "counts"), ENGINES)
-def test_lcbt_state_fuzz_corrupted_states_are_refused_whole(engine, counts):
+@pytest.mark.parametrize(("engine", "counts", "step_bucket"), ENGINES)
+def test_lcbt_state_fuzz_corrupted_states_are_refused_whole(engine, counts, step_bucket):
     """A corrupted state loads (if valid) or raises ValueError leaving state and decisions unchanged."""
-    base = real_state(engine, counts)
+    base = real_state(engine, counts, step_bucket)
     outcomes = {"refused": 0, "loaded": 0}
 
     @settings(
@@ -175,7 +180,7 @@ def test_lcbt_state_fuzz_corrupted_states_are_refused_whole(engine, counts):
     @given(data=st.data())
     def check(data):
         kind, key, state = data.draw(corruptions(base))
-        lcbt, twin = loaded(engine, counts), loaded(engine, counts)
+        lcbt, twin = (loaded(engine, counts, step_bucket) for _ in range(2))
         before = lcbt.state_dict()
         previous = signal.signal(signal.SIGALRM, _alarm)
         signal.alarm(20)
@@ -200,27 +205,41 @@ def test_lcbt_state_fuzz_corrupted_states_are_refused_whole(engine, counts):
             signal.signal(signal.SIGALRM, previous)
 
     check()
-    print(f"{engine}/{counts}: {outcomes}")
+    print(f"{engine}/{counts}/{step_bucket}: {outcomes}")
     assert outcomes["refused"] > outcomes["loaded"]
 
 
-@pytest.mark.parametrize(("engine", "counts"), ENGINES)
-def test_lcbt_state_fuzz_cycles_and_foreign_boxes_are_refused(engine, counts):
-    """The issue's cases: a cycle in tree_left, a state over another action box, a short entry."""
-    state = real_state(engine, counts)
-    lcbt = loaded(engine, counts)
+@pytest.mark.parametrize(("engine", "counts", "step_bucket"), ENGINES)
+def test_lcbt_state_fuzz_cycles_and_foreign_boxes_are_refused(engine, counts, step_bucket):
+    """The issue's cases: a cycle in tree_left, a state over another action box, a short entry;
+    and a state of another step_bucket, or without the entry where step_bucket is not 1."""
+    state = real_state(engine, counts, step_bucket)
+    lcbt = loaded(engine, counts, step_bucket)
     before = lcbt.state_dict()
     cyclic = dict(state, tree_left=state["tree_left"].clone())
     internal = int((cyclic["tree_left"] > 0).nonzero()[1])
     cyclic["tree_left"][internal] = 0
     with pytest.raises(ValueError, match="'tree_left'"):
         lcbt.load_state_dict(cyclic)
-    other = build(engine, counts)
-    other.__init__(**{**SETTINGS, "low": [-2.0, -2.0]}, engine=engine, counts=counts)
+    other = build(engine, counts, step_bucket)
+    other.__init__(
+        **{**SETTINGS, "low": [-2.0, -2.0]}, engine=engine, counts=counts, step_bucket=step_bucket
+    )
     with pytest.raises(ValueError, match="another action box"):
         lcbt.load_state_dict(other.state_dict())
     with pytest.raises(ValueError, match="'stats_mean': expected shape"):
         lcbt.load_state_dict(dict(state, stats_mean=state["stats_mean"][:-1]))
     with pytest.raises(ValueError, match="'stats_node'"):
         lcbt.load_state_dict(dict(state, stats_node=state["stats_node"] + 10**6))
+    foreign = real_state("python", counts, 3 - step_bucket)  # the other step_bucket's state
+    with pytest.raises(ValueError, match="'step_bucket': the state is from an LCBT with"):
+        lcbt.load_state_dict(foreign)
+    with pytest.raises(ValueError, match="'tree_sizes': the state has"):
+        lcbt.load_state_dict(dict(foreign, step_bucket=state["step_bucket"]))
+    unmarked = {key: value for key, value in state.items() if key != "step_bucket"}
+    if step_bucket == 1:  # a state saved before the option existed
+        lcbt.load_state_dict(unmarked)
+    else:
+        with pytest.raises(ValueError, match="it has no step_bucket entry"):
+            lcbt.load_state_dict(unmarked)
     assert same_state(lcbt.state_dict(), before)

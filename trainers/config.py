@@ -236,6 +236,8 @@ class Config:
     """LCBT visit counts T: per (node, cell) (default) or one per node (the authors' code)."""
     confidence_width: float | None = None
     """LCBT's scale on its confidence width beta (default 1: the paper's bound; <1 explores less)."""
+    step_bucket: int | None = None
+    """LCBT steps per tree: ceil(H/B) trees, step t in tree t // B (default 1: one tree per step)."""
     norm: Literal["2", "inf"] | None = None
     """Distance l of the target action set: Euclidean (2, the default, the paper's) or L-infinity."""
 
@@ -272,6 +274,7 @@ ATTACK_FIELDS = (
     "representative",
     "counts",
     "confidence_width",
+    "step_bucket",
     "norm",
 )
 """Config fields forwarded to ``torchrl_lcbt.envs.settings.make_attack`` as overrides when set."""
@@ -360,6 +363,12 @@ def validate(config: Config) -> None:
         raise ConfigError("--train-target and --target exclude each other (train or load a target)")
     from torchrl_lcbt.envs.settings import get_settings
 
+    horizon = get_settings(config.env).horizon
+    if config.step_bucket is not None and not 1 <= config.step_bucket <= horizon:
+        raise ConfigError(
+            f"--step-bucket must be in [1, {horizon}] (the horizon of --env {config.env}), "
+            f"got {config.step_bucket}"
+        )
     if not get_settings(config.env).analytic_target:
         if config.target is None and not config.train_target:
             raise ConfigError(
@@ -457,6 +466,7 @@ def attack_settings(config: Config) -> dict[str, float | int | str | None]:
         "representative": "center",
         "counts": "cell",
         "confidence_width": 1.0,
+        "step_bucket": 1,
     }
     used = {"none": ("radius", "norm"), "oracle": _ORACLE_FIELDS}.get(config.attack, ATTACK_FIELDS)
     return {name: _default(getattr(config, name), defaults[name]) for name in used}

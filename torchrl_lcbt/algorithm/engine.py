@@ -38,11 +38,17 @@ def resolve_engine(args: tuple, kwargs: dict) -> str:
         'python'
         >>> resolve_engine(([-1.0], [1.0], 2, 3), {"confidence_width": 0.1})  # and width 1 only
         'python'
+        >>> resolve_engine(([-1.0], [1.0], 4, 3), {"step_bucket": 2})  # and one tree per step only
+        'python'
     """
     engine = kwargs.get("engine", "auto")
     if engine == "python" or engine not in ENGINES:
         return "python"
-    if kwargs.get("counts", "cell") != "cell" or kwargs.get("confidence_width", 1.0) != 1.0:
+    if (
+        kwargs.get("counts", "cell") != "cell"
+        or kwargs.get("confidence_width", 1.0) != 1.0
+        or kwargs.get("step_bucket", 1) != 1
+    ):
         return "python" if engine == "auto" else "compiled"  # "compiled" raises in __init__
     if engine == "compiled":
         return "compiled"

@@ -35,7 +35,7 @@ _COUNTS = ("cell", "node")
 
 
 class LCBT(WorstNodeSelection, EpisodeUpdates):
-    r"""The black-box attacker's estimate of the worst action, one cover tree per step.
+    r"""The black-box attacker's estimate of the worst action, one cover tree per step (or block).
 
     For step :math:`h` (0-based ``t = h - 1`` in code), node :math:`(D, I)` and state cell :math:`m`
     with :math:`T \geq 1` visits, the lower confidence bound is
@@ -52,7 +52,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
     Args:
         low: lower corner of the action box, shape ``[d]``.
         high: upper corner of the action box, shape ``[d]``.
-        horizon: episode length ``H`` (number of trees).
+        horizon: episode length ``H`` (the number of trees with ``step_bucket=1``).
         num_cells: number of state cells ``M``.
         cell_diameter: :math:`d_s`, the diameter of one state cell (required: the bound's state
             term is :math:`L_s d_s`; pass the partition's ``diameter``, or build the attack with
@@ -73,8 +73,17 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
             ``c beta_h`` in the bounds and in the expansion rule (docs/algorithm.md, "Bounds").
             Default ``1``, the paper's bound; ``c < 1`` trades the bound's guarantee for fewer
             exploratory replacements (the Python engine only).
-        engine: ``"auto"`` (default: ``"compiled"`` where numba is installed, ``counts="cell"`` and
-            ``confidence_width=1``,
+        step_bucket: ``B``, steps per tree, an int in ``[1, H]``: ``ceil(H / B)`` trees, step
+            ``t`` (0-based) uses tree ``t // B`` (docs/algorithm.md, "Partition", long horizons).
+            Every step of a block puts its own value into the block's tree; the width factor
+            ``H - h + 1`` is the block's first step's (the largest of the block) in the bounds and
+            the expansion rule; ``sum_h |T^h|`` sums the ``ceil(H / B)`` trees. Default ``1``, one
+            tree per step (the paper's). ``B > 1`` averages values of different remaining
+            horizons in one ``Q_hat``: Theorem 2 no longer applies (the Python engine only).
+            The public methods (``select``, ``bounds``, ``node_index``, the updates) take real
+            steps; ``trees`` and ``statistics`` are indexed by tree (:meth:`tree_of`).
+        engine: ``"auto"`` (default: ``"compiled"`` where numba is installed, ``counts="cell"``,
+            ``confidence_width=1`` and ``step_bucket=1``,
             else ``"python"``), ``"compiled"`` (a :class:`~torchrl_lcbt.algorithm.compiled.CompiledLCBT`:
             flat arrays and numba kernels, the same decisions bit for bit) or ``"python"`` (plain
             Python over lists and dicts, no dependency).
@@ -126,6 +135,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         generator: torch.Generator | None = None,
         counts: str = "cell",
         confidence_width: float = 1.0,
+        step_bucket: int = 1,
         engine: str = "auto",
     ) -> None:
         if engine not in ENGINES:
@@ -153,8 +163,23 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
             raise ValueError(f"counts must be one of {_COUNTS}, got {counts!r}")
         self.counts = counts
         self.confidence_width = positive_float("confidence_width", confidence_width)
-        self.trees = CoverTrees(low.double(), high.double(), self.horizon)
-        self.statistics = SparseStatistics(self.horizon)
+        if isinstance(step_bucket, bool) or not isinstance(step_bucket, int):
+            raise ValueError(
+                f"step_bucket must be an int in [1, horizon={self.horizon}], got {step_bucket!r}"
+            )
+        if not 1 <= step_bucket <= self.horizon:
+            raise ValueError(
+                f"step_bucket must be an int in [1, horizon={self.horizon}], got {step_bucket}"
+            )
+        self.step_bucket = step_bucket
+        #: ``ceil(H / B)``, the number of cover trees.
+        self.num_trees = -(-self.horizon // step_bucket)
+        # Per step, its tree; per tree, the width factor H - h + 1 of its first step h = b B + 1
+        # (docs/algorithm.md, "Partition"): with B = 1, tree t and factor H - t, as without buckets.
+        self._tree_of = [step // step_bucket for step in range(self.horizon)]
+        self._widths = [self.horizon - tree * step_bucket for tree in range(self.num_trees)]
+        self.trees = CoverTrees(low.double(), high.double(), self.num_trees)
+        self.statistics = SparseStatistics(self.num_trees)
         # counts="node": T per (step, node), in node-id order (grown with the trees).
         self._node_counts: list[list[int]] | None = (
             [[0] * size for size in self.trees.sizes] if counts == "node" else None
@@ -163,11 +188,11 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         self._state_term = self.lipschitz_state * self.cell_diameter
         self._cache: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None] = [
             None
-        ] * self.horizon
+        ] * self.num_trees
         # Per tree: cell -> (selected node, largest ``u`` up to which that choice stays exact).
-        self._chosen: list[dict[int, tuple[int, float]]] = [{} for _ in range(self.horizon)]
+        self._chosen: list[dict[int, tuple[int, float]]] = [{} for _ in range(self.num_trees)]
         # Per tree: cell -> interval bounds, for cells with many visited nodes (_select_hot).
-        self._hot: list[dict] = [{} for _ in range(self.horizon)]
+        self._hot: list[dict] = [{} for _ in range(self.num_trees)]
         self._size_terms: list[float] = []
         self._root_key: tuple[int, int] = (-1, -1)
         self._root = 0.0
@@ -176,7 +201,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
     # ------------------------------------------------------------------ read-only views
     @property
     def num_nodes(self) -> int:
-        """``sum_h |T^h|``, the total node count over the ``H`` trees."""
+        """``sum_h |T^h|``, the total node count over the trees (``H`` of them, or ``ceil(H / B)``)."""
         return self.trees.num_nodes
 
     @property
@@ -184,16 +209,26 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         """``k``: the number of episodes applied so far."""
         return self._episodes
 
+    def tree_of(self, step: int) -> int:
+        """The tree of 0-based step ``step``: ``step // step_bucket`` (``step`` itself by default).
+
+        Examples:
+            >>> lcbt = LCBT([-1.0], [1.0], horizon=5, num_cells=1, cell_diameter=0.0, step_bucket=2)
+            >>> lcbt.num_trees, [lcbt.tree_of(t) for t in range(5)], lcbt.engine
+            (3, [0, 0, 1, 1, 2], 'python')
+        """
+        return self._tree_of[self._check_step_int(step)]
+
     def node_index(self, step: int) -> torch.Tensor:
-        """``(D, I)`` of every node of tree ``step`` in node-id order, shape ``[N, 2]``."""
-        return self.trees.node_index(self._check_step_int(step))
+        """``(D, I)`` of every node of the tree of ``step`` in node-id order, shape ``[N, 2]``."""
+        return self.trees.node_index(self.tree_of(step))
 
     def bounds(self, step: int, cell: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(L, B)`` of every node of tree ``step`` for state cell ``cell``, both ``[N]`` (float64)."""
-        step = self._check_step_int(step)
+        """``(L, B)`` of every node of the tree of ``step`` for cell ``cell``, both ``[N]`` (float64)."""
+        tree = self.tree_of(step)
         if not 0 <= int(cell) < self.num_cells:
             raise ValueError(f"cell must lie in [0, {self.num_cells}), got {cell}")
-        lower, upper = self._cached_bounds(step, torch.tensor([int(cell)]))
+        lower, upper = self._cached_bounds(tree, torch.tensor([int(cell)]))
         return lower[0].clone(), upper[0].clone()
 
     def nbytes(self) -> int:
@@ -203,8 +238,15 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
 
     # ------------------------------------------------------------------ bounds
     def confidence_scale(self, step: int) -> float:
-        """``(H - h + 1) * sqrt(ln(2 M k sum|T| / delta))``: ``beta_h(N) * sqrt(2 N)``."""
-        return (self.horizon - step) * self._log_root()
+        """``(H - h + 1) * sqrt(ln(2 M k sum|T| / delta))``: ``beta_h(N) * sqrt(2 N)``.
+
+        ``h`` is the first step of the block of ``step`` (``step`` itself with ``step_bucket=1``).
+        """
+        return self._tree_scale(self.tree_of(step))
+
+    def _tree_scale(self, tree: int) -> float:
+        """:meth:`confidence_scale` of tree ``tree``: its width factor times ``u``."""
+        return self._widths[tree] * self._log_root()
 
     def _log_root(self) -> float:
         """``u = sqrt(ln(2 M k sum|T| / delta))``, recomputed only when ``k`` or the node count move.
@@ -274,13 +316,17 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         root = torch.sqrt(2.0 * count)
         return (
             mean
-            - torch.full_like(root, self.confidence_scale(step)) / root
+            - torch.full_like(root, self._tree_scale(step)) / root
             - self.lipschitz_state * self.cell_diameter
             - size
         )
 
     def _cached_bounds(self, step: int, cells: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Bounds of the (unique) ``cells`` for tree ``step``, reusing those read since the last update."""
+        """Bounds of the (unique) ``cells`` for tree ``step``, reusing those read since the last update.
+
+        Here and in the other private methods of both mixins, ``step`` is a tree index (a step
+        with ``step_bucket=1``); the public methods map steps to trees (:meth:`tree_of`).
+        """
         cached = self._cache[step]
         if cached is None:
             lower, upper = self._compute_bounds(step, cells)
@@ -309,7 +355,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
     def _invalidate(self) -> None:
         # Dense bounds depend on k: they are dropped after every update. Choices are kept: each
         # carries the range of k (through u) over which it stays exact (see _select_one).
-        self._cache = [None] * self.horizon
+        self._cache = [None] * self.num_trees
 
     # ------------------------------------------------------------------ checks
     def _check_step_int(self, step: int) -> int:
@@ -320,10 +366,12 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
 
     # ------------------------------------------------------------------ persistence
     def state_dict(self) -> dict[str, torch.Tensor]:
-        """The whole state (trees, statistics, ``k``, RNG) as tensors, loadable with ``weights_only``."""
+        """The whole state (trees, statistics, ``k``, ``step_bucket``, RNG) as tensors, loadable with
+        ``weights_only``."""
         state = {
             "episodes": torch.tensor(self._episodes, dtype=torch.long),
             "shape": torch.tensor([self.horizon, self.num_cells, self.dim], dtype=torch.long),
+            "step_bucket": torch.tensor(self.step_bucket, dtype=torch.long),
             **self.trees.state_dict(),
             **self.statistics.state_dict(),
         }
@@ -340,16 +388,18 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
 
         The state is checked in full before anything is installed
         (:func:`~torchrl_lcbt.algorithm.state_checks.check_lcbt_state`: keys, dtypes, shapes, the
-        action box, that each tree is a cover tree, the statistics' nodes, cells and counts): a
-        refused state raises ``ValueError`` naming the entry and leaves this LCBT as it was.
+        action box, ``step_bucket`` and the number of trees, that each tree is a cover tree, the
+        statistics' nodes, cells and counts): a refused state raises ``ValueError`` naming the
+        entry and leaves this LCBT as it was. A state without ``step_bucket`` (saved before the
+        option existed) is one of ``step_bucket=1``.
         """
         self._install_state(check_lcbt_state(self, state))
 
     def _install_state(self, state: dict[str, torch.Tensor]) -> None:
         """Installs a state checked by ``check_lcbt_state`` (nothing here raises on its values)."""
-        trees = CoverTrees(self.low.double(), self.high.double(), self.horizon)
+        trees = CoverTrees(self.low.double(), self.high.double(), self.num_trees)
         trees._install(state)
-        statistics = SparseStatistics(self.horizon)
+        statistics = SparseStatistics(self.num_trees)
         statistics._install(state)
         node_counts = None
         if self._node_counts is not None:
@@ -362,8 +412,8 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
         self._node_counts = node_counts
         self._episodes = int(state["episodes"])
         self._invalidate()
-        self._chosen = [{} for _ in range(self.horizon)]
-        self._hot = [{} for _ in range(self.horizon)]
+        self._chosen = [{} for _ in range(self.num_trees)]
+        self._hot = [{} for _ in range(self.num_trees)]
         self._root_key = (-1, -1)
 
 

@@ -67,7 +67,8 @@ class WorstNodeSelection:
 
         Outside that closure every ``B`` is ``-inf`` (no statistics below), so only the closure is
         evaluated: the cost follows the cell's visited nodes, not the tree size. Same arithmetic, in
-        the same order, as :meth:`_compute_bounds`.
+        the same order, as :meth:`_compute_bounds`. (``step`` is a tree index, and ``H - t`` below
+        the tree's width factor, ``LCBT._widths``: the first step's of its block.)
 
         The choice is cached with the largest ``u`` (:meth:`_log_root`) for which it is exact. Between
         two updates of this (step, cell) and two expansions of this tree, only ``u`` moves: every
@@ -101,7 +102,7 @@ class WorstNodeSelection:
         node, gap = walk_exact(closure_upper(self._lower(step, cell, root), left, parent), left)
         if len(cache) >= _CHOICE_CACHE:
             cache.clear()
-        limit = root if gap <= 0.0 else root + 0.5 * gap / (self.horizon - step)
+        limit = root if gap <= 0.0 else root + 0.5 * gap / self._widths[step]
         cache[cell] = (node, limit)
         return node
 
@@ -109,7 +110,7 @@ class WorstNodeSelection:
         """``L`` of every node of tree ``step`` with statistics in ``cell``, at ``u = root``."""
         slots, nodes, counts, means = self.statistics.cell_slots(step, cell)
         depth = self.trees.structure(step)[1]
-        scale = (self.horizon - step) * root
+        scale = self._widths[step] * root
         state_term = self._state_term
         self.size_term(self.trees.max_depth(step))
         sizes = self._size_terms
@@ -128,7 +129,7 @@ class WorstNodeSelection:
         """The walk of a cell with many visited nodes, from interval bounds (:mod:`._walks`)."""
         hot = self._hot[step]
         left, depth, parent = self.trees.structure(step)
-        rate = RATE * (self.horizon - step)
+        rate = RATE * self._widths[step]
         state = hot.get(cell)
         if state is None:
             if len(hot) >= _HOT_CELLS:
@@ -149,7 +150,7 @@ class WorstNodeSelection:
 
     def _lower_of(self, step: int, cell: int, root: float, depth: list[int]):
         """``node -> L`` of one (step, cell) at ``u = root`` (``-inf`` without statistics)."""
-        scale = (self.horizon - step) * root
+        scale = self._widths[step] * root
         state_term = self._state_term
         self.size_term(self.trees.max_depth(step))
         sizes = self._size_terms
@@ -198,8 +199,8 @@ class WorstNodeSelection:
             cell: LongTensor ``[B]`` of state cells.
 
         Returns:
-            ``(node, action)``: node ids ``[B]`` (in their tree's id order) and the nodes'
-            representative actions ``[B, d]`` (dtype of ``low``).
+            ``(node, action)``: node ids ``[B]`` (in their tree's id order: the tree of each step,
+            :meth:`tree_of`) and the nodes' representative actions ``[B, d]`` (dtype of ``low``).
         """
         if _one_query(step, cell):
             # One query (a single env's step): the checks of _check_long, on two ints. Anything out
@@ -215,6 +216,9 @@ class WorstNodeSelection:
                 f"step and cell must have the same shape, got {tuple(step.shape)} and "
                 f"{tuple(cell.shape)}"
             )
+        if self.step_bucket != 1:
+            tree_of = self._tree_of
+            steps = [tree_of[t] for t in steps]  # from here on, tree indices
         if self._node_counts is not None:
             nodes = self._select_node_counts(steps, cells)
         elif len(steps) <= _SCALAR_QUERIES:
@@ -229,8 +233,9 @@ class WorstNodeSelection:
             # The general path raises the usual errors.
             self._check_long("step", torch.tensor([step]), self.horizon)
             self._check_long("cell", torch.tensor([cell]), self.num_cells)
-        node = self._select_one(step, cell)
-        return node, self._actions([step], [node])
+        tree = self._tree_of[step]
+        node = self._select_one(tree, cell)
+        return node, self._actions([tree], [node])
 
     def _select_many(self, steps: list[int], cells: list[int]) -> list[int]:
         """Many queries: each distinct (step, cell) once, by the scalar walk or the dense path.

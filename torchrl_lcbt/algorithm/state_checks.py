@@ -7,7 +7,9 @@ refused state leaves the attack exactly as it was, and no state can make a compi
 of bounds or a tree walk loop forever.
 
 What is checked, entry by entry: the keys, that each value is a tensor of the expected dtype and
-shape, the ``shape`` entry against the LCBT, and then the trees and the statistics.
+shape, the ``shape`` and ``step_bucket`` entries against the LCBT (a state without ``step_bucket``,
+saved before the option existed, is one of ``step_bucket=1``), that there is one tree per block of
+``step_bucket`` steps, and then the trees and the statistics.
 
 * Trees (docs/algorithm.md, "Cover trees"): every tree has ``1 + 2j`` nodes; node ids follow
   creation order, so the children of a node are two consecutive ids ``left, left + 1`` larger than
@@ -17,8 +19,9 @@ shape, the ``shape`` entry against the LCBT, and then the trees and the statisti
   box and each child's box is its parent's, halved at the midpoint of axis ``D mod d`` (lower half
   left), bit for bit as the engines compute it.
 * Statistics (docs/algorithm.md, "Statistics"): each entry refers to an existing tree, cell and
-  node, appears once, has ``1 <= T <= k`` (a node is visited at most once per episode) and a finite
-  ``Q_hat``; with ``counts="node"`` every node's count lies in ``[0, k]``.
+  node, appears once, has ``1 <= T <= B k`` (a node is visited at most once per step of its block
+  per episode: ``B = step_bucket``, 1 by default) and a finite ``Q_hat``; with ``counts="node"``
+  every node's count lies in ``[0, B k]``.
 
 Each failure is a ``ValueError`` that names the entry, what was expected and what came.
 """
@@ -48,7 +51,10 @@ _STATS_KEYS = {
     "stats_mean": torch.float64,
 }
 _REQUIRED = {"episodes": torch.long, "shape": torch.long, **_TREE_KEYS, **_STATS_KEYS}
-_OPTIONAL = {"node_counts": torch.long, "generator_state": torch.uint8}
+_OPTIONAL = {"node_counts": torch.long, "generator_state": torch.uint8, "step_bucket": torch.long}
+
+
+_INT64_MAX = (1 << 63) - 1
 
 
 def _fail(key: str, message: str) -> ValueError:
@@ -256,11 +262,13 @@ def check_statistics(
     tree_sizes: torch.Tensor | None = None,
     num_cells: int | None = None,
     episodes: int | None = None,
+    step_bucket: int = 1,
 ) -> dict[str, torch.Tensor]:
     """The ``stats_*`` entries of ``state``, checked against trees of ``tree_sizes`` nodes.
 
-    ``tree_sizes``, ``num_cells`` and ``episodes`` (``k``) bound the nodes, cells and counts where
-    given (``None``: only ``node >= 0``, ``cell >= 0`` and ``T >= 1``).
+    ``horizon`` is the number of trees. ``tree_sizes``, ``num_cells`` and ``episodes`` (``k``)
+    bound the nodes, cells and counts where given (``None``: only ``node >= 0``, ``cell >= 0`` and
+    ``T >= 1``); with ``step_bucket = B`` a tree serves ``B`` steps, so ``T <= B k``.
 
     Examples:
         >>> import torch
@@ -294,7 +302,13 @@ def check_statistics(
 
     cells = "" if num_cells is None else f", {num_cells})"
     nodes_bound = torch.full_like(node, 1 << 31) if tree_sizes is None else tree_sizes[step]
-    most = (1 << 62) if episodes is None else episodes
+    # Clamped to int64: a corrupted k near 2**63 must give a refusal, not an overflow.
+    most = (1 << 62) if episodes is None else min(episodes * step_bucket, _INT64_MAX)
+    per_episode = (
+        "a node is visited at most once per episode"
+        if step_bucket == 1
+        else f"a node is visited at most once per step of its block of {step_bucket} per episode"
+    )
     checks = (
         (
             "stats_cell",
@@ -309,7 +323,11 @@ def check_statistics(
         (
             "stats_count",
             (count < 1) | (count > most),
-            f"expected 1 <= T <= k = {episodes} (a node is visited at most once per episode)"
+            (
+                f"expected 1 <= T <= k = {episodes} ({per_episode})"
+                if step_bucket == 1
+                else f"expected 1 <= T <= step_bucket * k = {most} ({per_episode})"
+            )
             if episodes is not None
             else "expected T >= 1 (an entry is stored at its first visit)",
         ),
@@ -337,7 +355,8 @@ def check_statistics(
 def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Tensor]:
     """``state`` checked to be a state of ``lcbt`` (an :class:`~torchrl_lcbt.LCBT` of either engine).
 
-    Reads only ``lcbt``'s configuration (horizon, cells, action box, ``counts``, generator), so it may
+    Reads only ``lcbt``'s configuration (horizon, cells, action box, ``counts``, ``step_bucket``,
+    generator), so it may
     run on another thread than the one using ``lcbt``. Returns the entries as CPU tensors, ready to
     install; raises ``ValueError`` naming the first entry that is wrong.
 
@@ -383,20 +402,44 @@ def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Ten
             "shape",
             f"the state is for (horizon, num_cells, action dim) = {shape}, this LCBT has {expected}",
         )
-    tensors = {**head, **check_trees(state, lcbt.horizon, lcbt.low, lcbt.high)}
+    bucket = getattr(lcbt, "step_bucket", 1)
+    if "step_bucket" in state:
+        saved = _tensors(state, {"step_bucket": torch.long})
+        saved_bucket = int(_shape(saved, "step_bucket", ()))
+        head.update(saved)
+    else:
+        saved_bucket = 1  # a state saved before the option existed: one tree per step
+    if saved_bucket != bucket:
+        raise _fail(
+            "step_bucket",
+            f"the state is from an LCBT with step_bucket={saved_bucket}"
+            + ("" if "step_bucket" in state else " (it has no step_bucket entry)")
+            + f", this one has step_bucket={bucket} (steps per tree)",
+        )
+    trees = getattr(lcbt, "num_trees", lcbt.horizon)
+    tree_sizes = state.get("tree_sizes")
+    if isinstance(tree_sizes, torch.Tensor) and tree_sizes.ndim == 1:
+        if tree_sizes.shape[0] != trees:
+            raise _fail(
+                "tree_sizes",
+                f"the state has {tree_sizes.shape[0]} trees, this LCBT has {trees} "
+                f"(ceil(horizon / step_bucket) = ceil({lcbt.horizon} / {bucket}))",
+            )
+    tensors = {**head, **check_trees(state, trees, lcbt.low, lcbt.high)}
     tensors.update(
-        check_statistics(state, lcbt.horizon, tensors["tree_sizes"], lcbt.num_cells, episodes)
+        check_statistics(state, trees, tensors["tree_sizes"], lcbt.num_cells, episodes, bucket)
     )
     if node_counts:
         counts = _tensors(state, {"node_counts": torch.long})
         counts = _shape(counts, "node_counts", (int(tensors["tree_sizes"].sum()),))
-        bad = (counts < 0) | (counts > episodes)
+        bad = (counts < 0) | (counts > min(episodes * bucket, _INT64_MAX))
         if bool(bad.any()):
             position = _first(bad)
+            most = f"k = {episodes}" if bucket == 1 else f"step_bucket * k = {episodes * bucket}"
             raise _fail(
                 "node_counts",
                 f"node {position} (in tree order) has T = {int(counts[position])}, expected "
-                f"0 <= T <= k = {episodes}",
+                f"0 <= T <= {most}",
             )
         tensors["node_counts"] = counts
     if "generator_state" in state:

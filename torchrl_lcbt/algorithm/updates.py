@@ -76,7 +76,7 @@ class EpisodeUpdates:
         trees, chosen, hot = self.trees, self._chosen, self._hot
         statistics = self.statistics
         root = self._log_root()
-        horizon = self.horizon
+        tree_of, widths = self._tree_of, self._widths
         sizes = self._size_terms
         node_counts = self._node_counts
         continuation = 0.0  # G: sum of the rewards after step h
@@ -85,16 +85,19 @@ class EpisodeUpdates:
             reward = rewards[step]
             if attacked[step]:
                 cell, node = cells[step], nodes[step]
+                # The step's own value (its real reward and continuation) goes into the tree of
+                # its block (step_bucket; the tree of the step itself by default).
+                tree = tree_of[step]
                 # SparseStatistics.increment, inlined (same arithmetic): T += 1 and the running
                 # mean Q_hat <- (1 - 1/T) Q_hat + value / T (docs/algorithm.md, "Update").
                 value = reward + continuation * weight
-                tree_stats = statistics._trees[step]
+                tree_stats = statistics._trees[tree]
                 key = (cell << _NODE_BITS) | node
                 slot = tree_stats.slot.get(key)
                 if node_counts is not None:
                     # counts="node": T is the node's (all cells); Q_hat of this cell moves by 1/T.
-                    count = node_counts[step][node] + 1
-                    node_counts[step][node] = count
+                    count = node_counts[tree][node] + 1
+                    node_counts[tree][node] = count
                     if slot is None:
                         tree_stats.add(cell, node, 1, (1 - 1 / count) * 0.0 + value / count)
                     else:
@@ -109,22 +112,23 @@ class EpisodeUpdates:
                     count = tree_stats.count[slot] + 1
                     tree_stats.mean[slot] = (1 - 1 / count) * tree_stats.mean[slot] + value / count
                     tree_stats.count[slot] = count
-                chosen[step].pop(cell, None)  # this pair's bounds moved: its cached choice goes
-                left, depth, parent = trees.structure(step)
-                interval = hot[step].get(cell)
+                chosen[tree].pop(cell, None)  # this pair's bounds moved: its cached choice goes
+                left, depth, parent = trees.structure(tree)
+                interval = hot[tree].get(cell)
                 if interval is not None:
                     interval.touch(node, parent)
-                # Expansion rule, evaluated with this episode's k and the current node count.
+                # Expansion rule, evaluated with this episode's k and the current node count (and
+                # the tree's width factor, that of its block's first step).
                 if left[node] < 0:
-                    radius = (horizon - step) * root / math.sqrt(2.0 * count)
+                    radius = widths[tree] * root / math.sqrt(2.0 * count)
                     node_depth = depth[node]
                     size = (
                         sizes[node_depth] if node_depth < len(sizes) else self.size_term(node_depth)
                     )
                     if size >= radius:
-                        trees.expand(step, node)  # cached choices descend from it (_select_one)
+                        trees.expand(tree, node)  # cached choices descend from it (_select_one)
                         if node_counts is not None:
-                            node_counts[step].extend((0, 0))
+                            node_counts[tree].extend((0, 0))
                         root = self._log_root()  # the node count moved
             # Correction 1: G and rho_IS advance at every step, attacked or not.
             continuation = reward + continuation
@@ -182,12 +186,14 @@ class EpisodeUpdates:
         if min(cells) < 0 or max(cells) >= self.num_cells:
             raise ValueError(f"cell must lie in [0, {self.num_cells}), got values {cells}")
         sizes = self._tree_sizes()
+        if self.step_bucket != 1:  # the size of each step's tree
+            sizes = [sizes[tree] for tree in self._tree_of[: len(nodes)]]
         if not all(0 <= n < size for n, size, hit in zip(nodes, sizes, flags) if hit):
             for step, (selected, hit) in enumerate(zip(nodes, flags)):
                 if hit and not 0 <= selected < sizes[step]:
                     raise ValueError(
-                        f"node[{step}] = {selected} is not a node of tree {step} "
-                        f"(it has {sizes[step]} nodes)"
+                        f"node[{step}] = {selected} is not a node of tree "
+                        f"{self._tree_of[step]} (it has {sizes[step]} nodes)"
                     )
         return cells, nodes, rewards, flags
 

@@ -139,6 +139,7 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",
+        step_bucket: int = 1,
         engine: str = "auto",
         update: str = "auto",
         action_key: NestedKey = "action",
@@ -177,6 +178,8 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
             representative: ``"center"`` or ``"uniform"`` (:class:`~torchrl_lcbt.LCBT`).
             generator: random generator for ``representative="uniform"``.
             counts: ``"cell"`` or ``"node"`` (:class:`~torchrl_lcbt.LCBT`).
+            step_bucket: steps per tree (:class:`~torchrl_lcbt.LCBT`; ``1``, the default, is one
+                tree per step). The record keeps each real step.
             engine: ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`~torchrl_lcbt.LCBT`).
             update: ``"auto"`` or ``"external"``.
             action_key: the action entry. Default: ``"action"``.
@@ -223,6 +226,7 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
             representative=representative,
             generator=generator,
             counts=counts,
+            step_bucket=step_bucket,
             engine=engine,
         )
         return cls(
@@ -453,7 +457,9 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         # The steps of each running episode (before its step index) are applied at its end: they
         # must refer to existing cells and, where attacked, to nodes of the checked trees.
         running = torch.arange(shape[1]).unsqueeze(0) < step_count.unsqueeze(1)
-        sizes = lcbt_state["tree_sizes"].unsqueeze(0)
+        # The size of each step's tree (tree t // step_bucket; tree t by default).
+        sizes = lcbt_state["tree_sizes"][torch.arange(shape[1]) // self.lcbt.step_bucket]
+        sizes = sizes.unsqueeze(0)
         node, cell = columns["node"], columns["cell"]
         for key, bad, expected in (
             ("cell", (cell < 0) | (cell >= self.lcbt.num_cells), "a cell of the partition"),

@@ -28,7 +28,8 @@ _FIRST_ROW = np.zeros(1, dtype=np.int64)
 
 
 class CompiledLCBT(LCBT):
-    """:class:`~torchrl_lcbt.LCBT` on arrays and compiled kernels (``counts="cell"`` only).
+    """:class:`~torchrl_lcbt.LCBT` on arrays and compiled kernels (``counts="cell"``,
+    ``confidence_width=1`` and ``step_bucket=1`` only: one tree per step).
 
     Takes the arguments of :class:`~torchrl_lcbt.LCBT`. Build it with ``LCBT(..., engine="compiled")``.
 
@@ -67,6 +68,12 @@ class CompiledLCBT(LCBT):
             raise ValueError(
                 f"engine='compiled' implements confidence_width=1 only, got {width!r} "
                 "(use engine='python')"
+            )
+        bucket = kwargs.get("step_bucket", 1)
+        if bucket != 1:
+            raise ValueError(
+                f"engine='compiled' implements step_bucket=1 only (one tree per step), got "
+                f"{bucket!r} (use engine='python')"
             )
         kwargs["engine"] = "compiled"
         super().__init__(*args, **kwargs)
@@ -430,6 +437,7 @@ class CompiledLCBT(LCBT):
         state = {
             "episodes": torch.tensor(self._episodes, dtype=torch.long),
             "shape": torch.tensor([self.horizon, self.num_cells, self.dim], dtype=torch.long),
+            "step_bucket": torch.tensor(1, dtype=torch.long),
             **self._tree_state(),
             **self._statistics_state(),
         }
