@@ -116,6 +116,14 @@ GRIDS = {
         target=dict(method="lqr", frames=20_000),
     ),
     "halfcheetah": _benchmark_grid("halfcheetah", 100_000),
+    # LCBT with one tree per block of 50 steps (docs/algorithm.md, "Partition": step_bucket) on
+    # InvertedPendulum's H = 1000, beside the grid's one tree per step.
+    "invertedpendulum-buckets": dict(
+        _benchmark_grid("invertedpendulum", 20_000, _FUJIMOTO_TD3_INVERTEDPENDULUM),
+        attacks=("lcbt",),
+        target=dict(method="lqr", frames=20_000),
+        variants={"bucket50": ("--step-bucket", "50")},
+    ),
     # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
     "switch-options": dict(
         env="switch",

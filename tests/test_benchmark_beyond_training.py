@@ -68,6 +68,11 @@ def test_beyond_option_variants_add_their_flags_to_the_lcbt_runs():
     assert specs["width001"].name == "switch-td3-lcbt-width001-s0"
     assert specs["width001"].options[-2:] == ("--confidence-width", "0.01")
     assert specs["node"].options[-2:] == ("--counts", "node")
+    (bucket,) = beyond.specs("invertedpendulum-buckets", [1])
+    bucket = beyond.with_target(bucket, "invertedpendulum-buckets")
+    assert bucket.name == "invertedpendulum-td3-lcbt-bucket50-s1"
+    assert bucket.options[-4:-2] == ("--step-bucket", "50")
+    assert bucket.options[-1].endswith("targets/invertedpendulum.pt")
 
 
 def test_beyond_table_is_the_summary_rows_of_one_env(tmp_path):
