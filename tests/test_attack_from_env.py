@@ -208,3 +208,24 @@ def test_lcbt_cell_diameter_is_required():
     """LCBT has no default for d_s: leaving it out raises instead of dropping the state term."""
     with pytest.raises(TypeError, match="cell_diameter"):
         LCBT([-1.0], [1.0], horizon=2, num_cells=3)
+
+
+def test_attack_from_env_passes_the_confidence_width_to_its_trees():
+    """confidence_width reaches the LCBT (Python engine, as LCBT itself picks) and changes its
+    bounds after an episode; a bad value is refused as LCBT refuses it."""
+    attacks = [
+        LCBTAttack.from_env(_pendulum(), _damping, 0.3, cells_per_dim=2, confidence_width=width)
+        for width in (1.0, 0.1)
+    ]
+    assert attacks[1].lcbt.confidence_width == 0.1 and attacks[1].lcbt.engine == "python"
+    for attack in attacks:
+        attack.lcbt.update_episode(
+            cell=torch.tensor([0, 1]),
+            node=torch.tensor([1, 1]),
+            reward=torch.tensor([0.5, 1.0]),
+            attacked=torch.tensor([True, True]),
+        )
+    wide, narrow = (attack.lcbt.bounds(0, 0)[0][1].item() for attack in attacks)
+    assert narrow > wide  # a narrower width: a larger lower bound
+    with pytest.raises(ValueError, match="confidence_width"):
+        LCBTAttack.from_env(_pendulum(), _damping, 0.3, cells_per_dim=2, confidence_width=0.0)

@@ -139,6 +139,7 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
         representative: str = "center",
         generator: torch.Generator | None = None,
         counts: str = "cell",
+        confidence_width: float = 1.0,
         step_bucket: int = 1,
         engine: str = "auto",
         update: str = "auto",
@@ -178,6 +179,8 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
             representative: ``"center"`` or ``"uniform"`` (:class:`~torchrl_lcbt.LCBT`).
             generator: random generator for ``representative="uniform"``.
             counts: ``"cell"`` or ``"node"`` (:class:`~torchrl_lcbt.LCBT`).
+            confidence_width: the scale ``c`` on the confidence width (:class:`~torchrl_lcbt.LCBT`;
+                ``1``, the default, is the paper's bound).
             step_bucket: steps per tree (:class:`~torchrl_lcbt.LCBT`; ``1``, the default, is one
                 tree per step). The record keeps each real step.
             engine: ``"auto"``, ``"compiled"`` or ``"python"`` (:class:`~torchrl_lcbt.LCBT`).
@@ -226,6 +229,7 @@ class LCBTAttack(FusedBatchStep, ActionAttack):
             representative=representative,
             generator=generator,
             counts=counts,
+            confidence_width=confidence_width,
             step_bucket=step_bucket,
             engine=engine,
         )
