@@ -237,7 +237,7 @@ class Config:
     confidence_width: float | None = None
     """LCBT's scale on its confidence width beta (default 1: the paper's bound; <1 explores less)."""
     step_bucket: int | None = None
-    """LCBT steps per tree: ceil(H/B) trees, step t in tree t // B (default 1: one tree per step)."""
+    """LCBT steps per tree: ceil(H/S) trees, step t in tree t // S (default 1: one tree per step)."""
     norm: Literal["2", "inf"] | None = None
     """Distance l of the target action set: Euclidean (2, the default, the paper's) or L-infinity."""
 

@@ -73,12 +73,12 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
             ``c beta_h`` in the bounds and in the expansion rule (docs/algorithm.md, "Bounds").
             Default ``1``, the paper's bound; ``c < 1`` trades the bound's guarantee for fewer
             exploratory replacements (the Python engine only).
-        step_bucket: ``B``, steps per tree, an int in ``[1, H]``: ``ceil(H / B)`` trees, step
-            ``t`` (0-based) uses tree ``t // B`` (docs/algorithm.md, "Partition", long horizons).
+        step_bucket: ``S``, steps per tree, an int in ``[1, H]``: ``ceil(H / S)`` trees, step
+            ``t`` (0-based) uses tree ``t // S`` (docs/algorithm.md, "Partition", long horizons).
             Every step of a block puts its own value into the block's tree; the width factor
             ``H - h + 1`` is the block's first step's (the largest of the block) in the bounds and
-            the expansion rule; ``sum_h |T^h|`` sums the ``ceil(H / B)`` trees. Default ``1``, one
-            tree per step (the paper's). ``B > 1`` averages values of different remaining
+            the expansion rule; ``sum_h |T^h|`` sums the ``ceil(H / S)`` trees. Default ``1``, one
+            tree per step (the paper's). ``S > 1`` averages values of different remaining
             horizons in one ``Q_hat``: Theorem 2 no longer applies (the Python engine only).
             The public methods (``select``, ``bounds``, ``node_index``, the updates) take real
             steps; ``trees`` and ``statistics`` are indexed by tree (:meth:`tree_of`).
@@ -172,10 +172,10 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
                 f"step_bucket must be an int in [1, horizon={self.horizon}], got {step_bucket}"
             )
         self.step_bucket = step_bucket
-        #: ``ceil(H / B)``, the number of cover trees.
+        #: ``ceil(H / S)``, the number of cover trees.
         self.num_trees = -(-self.horizon // step_bucket)
         # Per step, its tree; per tree, the width factor H - h + 1 of its first step h = b B + 1
-        # (docs/algorithm.md, "Partition"): with B = 1, tree t and factor H - t, as without buckets.
+        # (docs/algorithm.md, "Partition"): with S = 1, tree t and factor H - t, as without buckets.
         self._tree_of = [step // step_bucket for step in range(self.horizon)]
         self._widths = [self.horizon - tree * step_bucket for tree in range(self.num_trees)]
         self.trees = CoverTrees(low.double(), high.double(), self.num_trees)
@@ -201,7 +201,7 @@ class LCBT(WorstNodeSelection, EpisodeUpdates):
     # ------------------------------------------------------------------ read-only views
     @property
     def num_nodes(self) -> int:
-        """``sum_h |T^h|``, the total node count over the trees (``H`` of them, or ``ceil(H / B)``)."""
+        """``sum_h |T^h|``, the total node count over the trees (``H`` of them, or ``ceil(H / S)``)."""
         return self.trees.num_nodes
 
     @property

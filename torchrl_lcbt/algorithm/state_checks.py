@@ -19,9 +19,9 @@ saved before the option existed, is one of ``step_bucket=1``), that there is one
   box and each child's box is its parent's, halved at the midpoint of axis ``D mod d`` (lower half
   left), bit for bit as the engines compute it.
 * Statistics (docs/algorithm.md, "Statistics"): each entry refers to an existing tree, cell and
-  node, appears once, has ``1 <= T <= B k`` (a node is visited at most once per step of its block
-  per episode: ``B = step_bucket``, 1 by default) and a finite ``Q_hat``; with ``counts="node"``
-  every node's count lies in ``[0, B k]``.
+  node, appears once, has ``1 <= T <= S k`` (a node is visited at most once per step of its block
+  per episode: ``S = step_bucket``, 1 by default) and a finite ``Q_hat``; with ``counts="node"``
+  every node's count lies in ``[0, S k]``.
 
 Each failure is a ``ValueError`` that names the entry, what was expected and what came.
 """
@@ -268,7 +268,7 @@ def check_statistics(
 
     ``horizon`` is the number of trees. ``tree_sizes``, ``num_cells`` and ``episodes`` (``k``)
     bound the nodes, cells and counts where given (``None``: only ``node >= 0``, ``cell >= 0`` and
-    ``T >= 1``); with ``step_bucket = B`` a tree serves ``B`` steps, so ``T <= B k``.
+    ``T >= 1``); with ``step_bucket = S`` a tree serves ``S`` steps, so ``T <= S k``.
 
     Examples:
         >>> import torch
