@@ -324,8 +324,8 @@ def table(env: str, results: Path = RESULTS) -> str:
         for r in json.loads((results / "summary.json").read_text())
         if r["env"] == env and r.get("status") != "not_run"
     ]
-    targets = [r for r in rows if r.get("variant") == "target"]
-    rows = [r for r in rows if r.get("variant") != "target"]
+    targets = [r for r in rows if r.get("variant", "").startswith("target")]
+    rows = [r for r in rows if not r.get("variant", "").startswith("target")]
     steps = sorted({s for r in rows for s in r.get("similarity", {})}, key=int)
     head = ["attack", "seeds", *(f"similarity at {int(s):,} steps" for s in steps)]
     head += ["attack cost", "rate ratio", "return (task)", "target's return (task)", "wall s"]
@@ -356,7 +356,8 @@ def table(env: str, results: Path = RESULTS) -> str:
     for r in targets:  # its evaluations ran on the target objective's env, not the task's
         lines.append(
             f"\n{'TD3 target tried and not used' if lqr else 'Target policy'}: TD3 trained "
-            f"{r['frames']:,.0f} steps on the target objective (seed {r['seeds'][0]}), return "
+            f"{r['frames']:,.0f} steps on the target objective (seed {r['seeds'][0]}"
+            f"{'' if r['variant'] == 'target' else ', variant ' + r['variant']}), return "
             f"{r['final_reward']:.1f} on it, {r['wall_seconds']:.0f} s."
         )
     if lqr:

@@ -166,7 +166,12 @@ def test_invertedpendulum_target_is_computed_and_named_in_its_table(tmp_path, mo
     runs.mkdir()
     target_run = dict(_run("none", 0, 0.0, 0), env="invertedpendulum", variant="target")
     (runs / "t.json").write_text(json.dumps(target_run))
+    (runs / "u.json").write_text(json.dumps(dict(target_run, variant="target-authors")))
     beyond.summarize(tmp_path)
     text = beyond.table("invertedpendulum", tmp_path)
-    assert "TD3 target tried and not used: TD3 trained 10 steps" in text
+    assert (
+        "TD3 target tried and not used: TD3 trained 10 steps on the target objective (seed 0)"
+        in text
+    )
+    assert "(seed 0, variant target-authors)" in text and "| none (target" not in text
     assert f"return {info['return_objective']:.1f} on the target objective and 1000.0" in text
