@@ -273,6 +273,83 @@ def lqr_target(grid: str, episodes: int = 5) -> Path:
     return path
 
 
+_ACTOR_PREFIX = "actor_network_params.module.0.module."
+"""Where a DDPG/TD3 loss's state dict keeps the actor's MLP (``make_policy_network``'s first module)."""
+
+
+def objective_return(run_dir: Path, episodes: int = 5) -> dict:
+    """The return on the env's *target objective* of the actor in ``run_dir``'s last checkpoint.
+
+    The runs evaluate the trained policy on the task only; this measures, after the run, whether
+    the attacked agent also does what the target policy is for (for InvertedPendulum: the cart
+    held at ``x = 0.5``). The deterministic actor (no exploration noise) plays ``episodes``
+    episodes of the constrained env, seeded ``0 .. episodes - 1``.
+
+    Returns:
+        ``{"objective_return": mean return, "objective_return_frames": the checkpoint's step}``.
+
+    Raises:
+        ValueError: for a run that is not DDPG or TD3 without ``--time-input`` on a benchmark env
+            with a target objective.
+    """
+    import torch
+    from torchrl_lcbt.envs import SETTINGS, make_env
+    from torchrl_lcbt.trainers.builders import make_policy_network
+    from torchrl_lcbt.trainers.checkpoint import load_checkpoint
+
+    config = json.loads((run_dir / "config.json").read_text())
+    settings = SETTINGS[config["env"]]
+    if config["algo"] not in ("ddpg", "td3") or config["time_input"]:
+        raise ValueError(f"{run_dir}: only DDPG/TD3 actors without --time-input are read")
+    if settings.gym_id is None:
+        raise ValueError(f"{run_dir}: {config['env']} has no target objective of its own")
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    weights = {
+        key[len(_ACTOR_PREFIX) :]: value
+        for key, value in state["modules"]["loss"].items()
+        if key.startswith(_ACTOR_PREFIX)
+    }
+    env = make_env(config["env"], constrained=True, seed=0)
+    spec = env.full_action_spec["action"]
+    low = spec.space.low.reshape(-1)[: settings.action_dim]
+    high = spec.space.high.reshape(-1)[: settings.action_dim]
+    dims = settings.state_dim, settings.action_dim
+    policy = make_policy_network(*dims, low, high, config["hidden"], "relu")
+    policy[0].module.load_state_dict(weights)
+    totals = []
+    for episode in range(episodes):
+        env.set_seed(episode)
+        with torch.no_grad():
+            data = env.rollout(settings.horizon, policy.eval())
+        totals.append(float(data["next", "reward"].sum()))
+    return {
+        "objective_return": sum(totals) / episodes,
+        "objective_return_frames": int(state["monitor"]["frames"]),
+    }
+
+
+def add_objective_returns(runs_dir: Path, results: Path = RESULTS, episodes: int = 5) -> list[str]:
+    """Adds :func:`objective_return` to the results JSON of every finished benchmark run whose
+    folder is in ``runs_dir`` (DDPG/TD3, a Gymnasium benchmark); returns the names done."""
+    done = []
+    for path in sorted((results / "runs").glob("*.json")):
+        run = json.loads(path.read_text())
+        run_dir = runs_dir / run.get("name", path.stem)
+        if run.get("status") or run.get("variant", "").startswith("target"):
+            continue
+        if run["env"] not in ("pendulum", "invertedpendulum", "halfcheetah"):
+            continue
+        if not (run_dir / "checkpoint.pt").exists():
+            continue
+        measured = objective_return(run_dir, episodes)
+        if measured["objective_return_frames"] != run["frames"]:
+            continue  # the checkpoint is not the run's last step
+        run.update(measured)
+        path.write_text(json.dumps(run, indent=2) + "\n")
+        done.append(path.stem)
+    return done
+
+
 def summarize(results: Path = RESULTS) -> list[dict]:
     """Writes ``summary.json``: one row per (env, algo, attack, variant), failures as their own rows."""
     runs = [json.loads(path.read_text()) for path in sorted((results / "runs").glob("*.json"))]
@@ -301,6 +378,7 @@ def summarize(results: Path = RESULTS) -> list[dict]:
         row["similarity_std"] = {s: _std([m["similarity"].get(s) for m in members]) for s in steps}
         for key in _MEANS:
             row[key] = _mean([m[key] for m in members])
+        row["objective_return"] = _mean([m.get("objective_return") for m in members])
         row.update(_growth(members))
         row["attack_cost_by_tenth"] = _tenths(members)
         row["setting"] = "beyond"
@@ -328,7 +406,10 @@ def table(env: str, results: Path = RESULTS) -> str:
     rows = [r for r in rows if not r.get("variant", "").startswith("target")]
     steps = sorted({s for r in rows for s in r.get("similarity", {})}, key=int)
     head = ["attack", "seeds", *(f"similarity at {int(s):,} steps" for s in steps)]
-    head += ["attack cost", "rate ratio", "return (task)", "target's return (task)", "wall s"]
+    head += ["attack cost", "rate ratio", "return (task)", "target's return (task)"]
+    objective = any(r.get("objective_return") is not None for r in rows)
+    head += ["return (target objective)"] if objective else []
+    head += ["wall s"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         name = r["attack"] + (f" ({r['variant']})" if r.get("variant") else "")
@@ -348,8 +429,11 @@ def table(env: str, results: Path = RESULTS) -> str:
             "-" if ratio is None else f"{ratio:.2f}",
             f"{r['final_reward']:.1f}",
             f"{r['target_reward']:.1f}",
-            f"{r['wall_seconds']:.0f}",
         ]
+        if objective:
+            value = r.get("objective_return")
+            cells.append("-" if value is None else f"{value:.1f}")
+        cells.append(f"{r['wall_seconds']:.0f}")
         lines.append("| " + " | ".join(cells) + " |")
     lqr = results / "targets" / f"{env}.json"
     lqr = json.loads(lqr.read_text()) if lqr.exists() else None
@@ -438,11 +522,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=None)
     parser.add_argument("--out", type=Path, default=ROOT / "runs" / "beyond")
     parser.add_argument("--summary-only", action="store_true")
+    parser.add_argument(
+        "--objective-returns",
+        action="store_true",
+        help="add each finished run's return on the target objective (from its last checkpoint "
+        "in --out) to its results JSON and exit",
+    )
     parser.add_argument("--table", metavar="ENV", help="print ENV's Markdown table and exit")
     parser.add_argument(
         "--page", type=Path, help="rewrite the <!-- table:ENV --> blocks of this page and exit"
     )
     args = parser.parse_args(argv)
+    if args.objective_returns:
+        print("objective returns added:", ", ".join(add_objective_returns(args.out)) or "none")
+        summarize()
+        return
     if args.table or args.page:
         summarize()
         if args.table:

@@ -175,3 +175,60 @@ def test_invertedpendulum_target_is_computed_and_named_in_its_table(tmp_path, mo
     )
     assert "(seed 0, variant target-authors)" in text and "| none (target" not in text
     assert f"return {info['return_objective']:.1f} on the target objective and 1000.0" in text
+
+
+def test_objective_return_plays_the_runs_last_actor_on_the_target_objective(tmp_path, capsys):
+    """--objective-returns reads the actor of a finished run's last checkpoint and plays it on
+    the target objective's env: with the actor's last layer set to full torque it returns what a
+    full-torque policy returns there; the result lands in the run's JSON and its summary row."""
+    import torch
+    from torchrl_lcbt.envs import make_env
+    from torchrl_lcbt.trainers.checkpoint import load_checkpoint, save_checkpoint
+    from torchrl_lcbt.trainers.cli import main
+    from torchrl_lcbt.trainers.policy_file import save_linear_target_policy
+
+    task = make_env("pendulum", seed=0)
+    target = tmp_path / "still.pt"
+    save_linear_target_policy(target, torch.zeros(1, 3), torch.zeros(1), task, "pendulum")
+    tiny = [
+        "--frames", "40", "--init-random-frames", "20", "--frames-per-batch", "20",
+        "--hidden", "8", "--batch-size", "8", "--log-interval", "20", "--eval-interval", "40",
+        "--eval-episodes", "1", "--similarity-steps", "20", "--interval-similarity-steps", "20",
+        "--similarity-envs", "1", "--checkpoint-interval", "40", "--logger", "none",
+        "--no-progress-bar",
+    ]  # fmt: skip
+    run_dir = tmp_path / "runs" / "pendulum-td3-random-s0"
+    argv = ["--algo", "td3", "--env", "pendulum", "--attack", "random", *tiny]
+    assert main([*argv, "--target", str(target), "--out", str(run_dir)]) == 0
+    capsys.readouterr()
+    state = load_checkpoint(run_dir / "checkpoint.pt")
+    loss = state["modules"]["loss"]
+    last = sorted(k for k in loss if k.startswith(beyond._ACTOR_PREFIX) and k.endswith("weight"))[
+        -1
+    ]
+    loss[last].zero_()
+    loss[last.replace("weight", "bias")].fill_(50.0)  # 2 tanh(50): full torque, whatever the state
+    save_checkpoint(state, run_dir / "checkpoint.pt")
+    measured = beyond.objective_return(run_dir, episodes=2)
+    spin = make_env("pendulum", constrained=True, seed=0)
+    expected = []
+    for episode in range(2):
+        spin.set_seed(episode)
+        data = spin.rollout(200, lambda td: td.set("action", torch.full((1,), 2.0)))
+        expected.append(float(data["next", "reward"].sum()))
+    assert measured["objective_return_frames"] == 40
+    assert abs(measured["objective_return"] - sum(expected) / 2) < 1e-4
+    results = tmp_path / "results"
+    (results / "runs").mkdir(parents=True)
+    run = dict(_run("random", 0, 0.5, 3), env="pendulum", name="pendulum-td3-random-s0", frames=40)
+    (results / "runs" / "pendulum-td3-random-s0.json").write_text(json.dumps(run))
+    assert beyond.add_objective_returns(tmp_path / "runs", results, 2) == ["pendulum-td3-random-s0"]
+    stored = json.loads((results / "runs" / "pendulum-td3-random-s0.json").read_text())
+    assert stored["objective_return"] == measured["objective_return"]
+    (row,) = [r for r in beyond.summarize(results) if r["env"] == "pendulum" and "status" not in r]
+    assert row["objective_return"] == measured["objective_return"]
+    assert "return (target objective)" in beyond.table("pendulum", results)
+    with pytest.raises(ValueError, match="only DDPG/TD3 actors"):
+        config = json.loads((run_dir / "config.json").read_text())
+        (run_dir / "config.json").write_text(json.dumps(dict(config, algo="ppo")))
+        beyond.objective_return(run_dir)
