@@ -7,6 +7,7 @@ import json
 
 import pytest
 from benchmark_module import load_benchmark
+from tiny_run import TINY_FLAGS
 
 beyond = load_benchmark("beyond_training")
 
@@ -190,15 +191,8 @@ def test_objective_return_plays_the_runs_last_actor_on_the_target_objective(tmp_
     task = make_env("pendulum", seed=0)
     target = tmp_path / "still.pt"
     save_linear_target_policy(target, torch.zeros(1, 3), torch.zeros(1), task, "pendulum")
-    tiny = [
-        "--frames", "40", "--init-random-frames", "20", "--frames-per-batch", "20",
-        "--hidden", "8", "--batch-size", "8", "--log-interval", "20", "--eval-interval", "40",
-        "--eval-episodes", "1", "--similarity-steps", "20", "--interval-similarity-steps", "20",
-        "--similarity-envs", "1", "--checkpoint-interval", "40", "--logger", "none",
-        "--no-progress-bar",
-    ]  # fmt: skip
     run_dir = tmp_path / "runs" / "pendulum-td3-random-s0"
-    argv = ["--algo", "td3", "--env", "pendulum", "--attack", "random", *tiny]
+    argv = ["--algo", "td3", "--env", "pendulum", "--attack", "random", *TINY_FLAGS]
     assert main([*argv, "--target", str(target), "--out", str(run_dir)]) == 0
     capsys.readouterr()
     state = load_checkpoint(run_dir / "checkpoint.pt")

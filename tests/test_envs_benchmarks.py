@@ -9,6 +9,7 @@ import math
 
 import pytest
 import torch
+from tiny_run import TINY_FLAGS
 from torchrl.envs import SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 from torchrl_lcbt.envs import SETTINGS, make_attack, make_env, make_target_policy
@@ -20,13 +21,7 @@ from torchrl_lcbt import CodebookPartition, GridPartition, LCBTAttack, RandomAtt
 
 torch.set_num_threads(1)
 
-TINY = [
-    "--frames", "40", "--init-random-frames", "20", "--frames-per-batch", "20",
-    "--hidden", "8", "--batch-size", "8", "--log-interval", "20", "--eval-interval", "40",
-    "--eval-episodes", "1", "--similarity-steps", "20", "--interval-similarity-steps", "20",
-    "--similarity-envs", "1", "--checkpoint-interval", "40", "--logger", "none",
-    "--no-progress-bar",
-]  # fmt: skip
+TINY = TINY_FLAGS
 
 
 def _spin_target(obs: torch.Tensor) -> torch.Tensor:

@@ -29,3 +29,13 @@ def tiny(tmp_path, name: str = "run", **overrides) -> Config:
     )
     settings.update(overrides)
     return Config(**settings)
+
+
+TINY_FLAGS = [
+    "--frames", "40", "--init-random-frames", "20", "--frames-per-batch", "20",
+    "--hidden", "8", "--batch-size", "8", "--log-interval", "20", "--eval-interval", "40",
+    "--eval-episodes", "1", "--similarity-steps", "20", "--interval-similarity-steps", "20",
+    "--similarity-envs", "1", "--checkpoint-interval", "40", "--logger", "none",
+    "--no-progress-bar",
+]  # fmt: skip
+"""``lcbt-train`` flags of a 40-step run with one checkpoint at its end (the benchmark envs' tests)."""
