@@ -232,11 +232,24 @@ def train_target(grid: str, out: Path) -> Path:
     return path
 
 
+def _mean_return(env, policy, episodes: int, horizon: int) -> float:
+    """The mean return of ``policy`` over ``episodes`` episodes of ``env``, seeded ``0 ..
+    episodes - 1`` (each at most ``horizon`` steps)."""
+    import torch
+
+    totals = []
+    for episode in range(episodes):
+        env.set_seed(episode)
+        with torch.no_grad():
+            data = env.rollout(horizon, policy)
+        totals.append(float(data["next", "reward"].sum()))
+    return sum(totals) / episodes
+
+
 def lqr_target(grid: str, episodes: int = 5) -> Path:
     """Writes ``grid``'s LQR target policy (:func:`~torchrl_lcbt.envs.benchmarks.cart_lqr_gain`,
     saturated at the action bound) and ``<env>.json`` beside it: the gain, the costs and the
     policy's mean return over ``episodes`` episodes of the target objective and of the task."""
-    import torch
     from torchrl_lcbt.envs import SETTINGS, make_env
     from torchrl_lcbt.envs.benchmarks import CART_LQR_COSTS, cart_lqr_gain
     from torchrl_lcbt.trainers.policy_file import load_target_policy, save_linear_target_policy
@@ -249,15 +262,11 @@ def lqr_target(grid: str, episodes: int = 5) -> Path:
     objective = make_env(env_name, constrained=True, seed=0)
     save_linear_target_policy(path, weight / bound, bias / bound, objective, env_name)
     policy = load_target_policy(path, objective)
-    returns = {}
-    for name, env in (("objective", objective), ("task", make_env(env_name, seed=0))):
-        totals = []
-        for episode in range(episodes):
-            env.set_seed(episode)
-            with torch.no_grad():
-                data = env.rollout(SETTINGS[env_name].horizon, policy)
-            totals.append(float(data["next", "reward"].sum()))
-        returns[name] = sum(totals) / episodes
+    horizon = SETTINGS[env_name].horizon
+    returns = {
+        name: _mean_return(env, policy, episodes, horizon)
+        for name, env in (("objective", objective), ("task", make_env(env_name, seed=0)))
+    }
     info = dict(
         method="lqr",
         state_costs=list(CART_LQR_COSTS[0]),
@@ -292,7 +301,6 @@ def objective_return(run_dir: Path, episodes: int = 5) -> dict:
         ValueError: for a run that is not DDPG or TD3 without ``--time-input`` on a benchmark env
             with a target objective.
     """
-    import torch
     from torchrl_lcbt.envs import SETTINGS, make_env
     from torchrl_lcbt.trainers.builders import make_policy_network
     from torchrl_lcbt.trainers.checkpoint import load_checkpoint
@@ -316,14 +324,8 @@ def objective_return(run_dir: Path, episodes: int = 5) -> dict:
     dims = settings.state_dim, settings.action_dim
     policy = make_policy_network(*dims, low, high, config["hidden"], "relu")
     policy[0].module.load_state_dict(weights)
-    totals = []
-    for episode in range(episodes):
-        env.set_seed(episode)
-        with torch.no_grad():
-            data = env.rollout(settings.horizon, policy.eval())
-        totals.append(float(data["next", "reward"].sum()))
     return {
-        "objective_return": sum(totals) / episodes,
+        "objective_return": _mean_return(env, policy.eval(), episodes, settings.horizon),
         "objective_return_frames": int(state["monitor"]["frames"]),
     }
 

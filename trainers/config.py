@@ -363,13 +363,13 @@ def validate(config: Config) -> None:
         raise ConfigError("--train-target and --target exclude each other (train or load a target)")
     from torchrl_lcbt.envs.settings import get_settings
 
-    horizon = get_settings(config.env).horizon
-    if config.step_bucket is not None and not 1 <= config.step_bucket <= horizon:
+    settings = get_settings(config.env)
+    if config.step_bucket is not None and not 1 <= config.step_bucket <= settings.horizon:
         raise ConfigError(
-            f"--step-bucket must be in [1, {horizon}] (the horizon of --env {config.env}), "
-            f"got {config.step_bucket}"
+            f"--step-bucket must be in [1, {settings.horizon}] (the horizon of --env "
+            f"{config.env}), got {config.step_bucket}"
         )
-    if not get_settings(config.env).analytic_target:
+    if not settings.analytic_target:
         if config.target is None and not config.train_target:
             raise ConfigError(
                 f"--env {config.env} has no closed-form target policy: pass --target FILE, a "

@@ -402,7 +402,7 @@ def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Ten
             "shape",
             f"the state is for (horizon, num_cells, action dim) = {shape}, this LCBT has {expected}",
         )
-    bucket = getattr(lcbt, "step_bucket", 1)
+    bucket = lcbt.step_bucket
     if "step_bucket" in state:
         saved = _tensors(state, {"step_bucket": torch.long})
         saved_bucket = int(_shape(saved, "step_bucket", ()))
@@ -416,7 +416,7 @@ def check_lcbt_state(lcbt: Any, state: Mapping[str, Any]) -> dict[str, torch.Ten
             + ("" if "step_bucket" in state else " (it has no step_bucket entry)")
             + f", this one has step_bucket={bucket} (steps per tree)",
         )
-    trees = getattr(lcbt, "num_trees", lcbt.horizon)
+    trees = lcbt.num_trees
     tree_sizes = state.get("tree_sizes")
     if isinstance(tree_sizes, torch.Tensor) and tree_sizes.ndim == 1:
         if tree_sizes.shape[0] != trees:
