@@ -15,3 +15,14 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 import torch  # noqa: E402
 
 torch.set_num_threads(1)
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _subnormals_restored():
+    """Each test starts with torch's default (subnormal floats kept): an in-process ``lcbt-train``
+    sets ``torch.set_flush_denormal`` process-wide (``--flush-denormal``), and hypothesis refuses
+    to draw floats in a worker where an earlier test left it on."""
+    yield
+    torch.set_flush_denormal(False)
