@@ -115,7 +115,9 @@ GRIDS = {
         _benchmark_grid("invertedpendulum", 20_000, _FUJIMOTO_TD3_INVERTEDPENDULUM),
         target=dict(method="lqr", frames=20_000),
     ),
-    "halfcheetah": _benchmark_grid("halfcheetah", 100_000),
+    # HalfCheetah at 5e4 steps, the target trained as long: what 2 shared cores allow in one
+    # session (10 runs of ~20 min); TD3's first 1e4 steps are random actions.
+    "halfcheetah": _benchmark_grid("halfcheetah", 50_000),
     # LCBT with one tree per block of 50 steps (docs/algorithm.md, "Partition": step_bucket) on
     # InvertedPendulum's H = 1000, beside the grid's one tree per step.
     "invertedpendulum-buckets": dict(
@@ -140,7 +142,7 @@ GRIDS = {
 _NOT_RUN_REASONS = {
     "pendulum": "not run yet (no compute left)",
     "invertedpendulum": "not run yet (the LQR target policy is in place)",
-    "halfcheetah": "not run: no compute left (a target run of 1e5 steps and 9 runs of 1e5 steps)",
+    "halfcheetah": "not run yet (a target run of 5e4 steps and 9 runs of 5e4 steps)",
 }
 
 NOT_RUN = tuple(
