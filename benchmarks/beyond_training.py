@@ -126,6 +126,13 @@ GRIDS = {
         target=dict(method="lqr", frames=20_000),
         variants={"bucket50": ("--step-bucket", "50")},
     ),
+    # HalfCheetah with a target set twice as wide (r_a = 0.4 sqrt 6, a fifth of the action range
+    # per coordinate): the default ball holds 0.1% of the action box, this one 7%.
+    "halfcheetah-radius": dict(
+        _benchmark_grid("halfcheetah", 50_000),
+        attacks=("random", "lcbt"),
+        variants={"radius2x": ("--radius", "0.98")},
+    ),
     # LCBT's options on the hard case (docs/algorithm.md, "Bounds" and "Statistics"), as variants.
     "switch-options": dict(
         env="switch",
