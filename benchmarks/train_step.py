@@ -8,7 +8,10 @@ Two measurements, each against a baseline run in this same process:
   tensors indexed by ``torch.randint``, the same networks copied, the same batch size, Adam with
   the same learning rates, fused as the loops build it). Blocks of ``--updates`` updates
   alternate between the two ``--repeats`` times; the figure is the ratio of the medians,
-  ``train_update_ratio_vs_plain`` (target <= 1.25 for DDPG, TD3 and SAC).
+  ``train_update_ratio_vs_plain`` (target <= 1.25 for DDPG, TD3 and SAC). The same again with
+  the loop's ``--compile`` (the loss module's calls through ``torch.compile``, after
+  :data:`COMPILE_WARMUP` untimed updates) against the same plain update, still eager:
+  ``train_update_ratio_vs_plain_compiled``.
 * **attack**: the loop of ``trainers/ddpg.py`` at ``--preset paper`` on Env 1 (one env, a batch
   of one step, one update per step: collect, extend the replay buffer, update, sync the policy),
   with the LCBT attack in the env and without, each after ``--grow`` warm-up steps that fill the
@@ -23,7 +26,7 @@ Two measurements, each against a baseline run in this same process:
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
     python benchmarks/train_step.py            # about ten minutes (load 2.5 on 2 cores)
-    python benchmarks/train_step.py --quick    # a few seconds: a smoke run, writes nothing
+    python benchmarks/train_step.py --quick    # a few seconds: a smoke run (eager), writes nothing
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from torchrl_lcbt.envs import make_attack, make_env
 from torchrl_lcbt.trainers import builders, ddpg, ppo, sac, td3
 from torchrl_lcbt.trainers.builders import (
     LerpSoftUpdate,
+    LossCalls,
     adam,
     make_collector,
     make_off_policy_buffer,
@@ -61,13 +65,15 @@ from torchrl_lcbt.trainers.process import configure_process
 from torchrl_lcbt.attacks.record import null_record, record_spec
 
 ROOT = Path(__file__).resolve().parents[1]
+COMPILE_WARMUP = 20
+"""Updates of a ``--compile`` loop before its timing: torch.compile compiles in the first ones."""
 TARGETS = {"train_update_ratio_vs_plain": 1.25, "attack_share_of_training_paper": 0.02}
 ENVS = {"ddpg": "slider", "td3": "vehicle2d", "sac": "slider", "ppo": "slider"}
 """The env each agent is timed on (one the paper trains it on; SAC: Env 1)."""
 
 
-def _config(algo: str) -> Config:
-    return resolve(Config(algo=algo, env=ENVS[algo], frames=2000, logger="none"))
+def _config(algo: str, compile: bool = False) -> Config:
+    return resolve(Config(algo=algo, env=ENVS[algo], frames=2000, logger="none", compile=compile))
 
 
 def _filled(config: Config, agent):
@@ -125,8 +131,10 @@ def ddpg_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizer = ddpg.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
+    calls = LossCalls(loss, ("forward",), config.compile)
+
     def ours() -> None:
-        ddpg.update(config, loss, optimizer, updater, buffer.sample())
+        ddpg.update(config, calls, optimizer, updater, buffer.sample())
 
     actor = copy.deepcopy(agent.network)
     critic = copy.deepcopy(loss.value_network.module)
@@ -163,8 +171,10 @@ def td3_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizers = td3.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
+    calls = LossCalls(loss, ("value_loss", "actor_loss"), config.compile)
+
     def ours() -> None:
-        td3.update(config, loss, optimizers, updater, buffer.sample())
+        td3.update(config, calls, optimizers, updater, buffer.sample())
 
     actor = copy.deepcopy(agent.network)
     critics = nn.ModuleList(
@@ -210,8 +220,10 @@ def sac_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizer = sac.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
+    calls = LossCalls(loss, ("forward",), config.compile)
+
     def ours() -> None:
-        sac.update(config, loss, optimizer, updater, buffer.sample())
+        sac.update(config, calls, optimizer, updater, buffer.sample())
 
     network = copy.deepcopy(agent.network)
     extractor = copy.deepcopy(agent.actor.module[0][1].module)  # NormalParamExtractor
@@ -281,12 +293,14 @@ def ppo_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
         ]
     )
 
+    calls = LossCalls(loss, ("forward",), config.compile)
+
     def ours() -> None:
         with torch.no_grad():
             advantage(batch)
         buffer.extend(batch.reshape(-1))
         for minibatch in buffer:
-            losses = loss(minibatch)
+            losses = calls(minibatch)
             optimizer.zero_grad()
             sum(v for k, v in losses.items() if k.startswith("loss_")).backward()
             optimizer.step()
@@ -517,22 +531,37 @@ def main(argv: list[str] | None = None) -> dict:
         "--loop-steps", type=int, default=500, help="paper-loop steps per timed block"
     )
     parser.add_argument("--quick", action="store_true", help="tiny counts; write nothing")
+    parser.add_argument(
+        "--no-compile", action="store_true", help="leave out the --compile loops' timings"
+    )
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "performance.json")
     args = parser.parse_args(argv)
     if args.quick:
         args.updates, args.repeats, args.grow, args.steps, args.loop_steps = 4, 1, 100, 20, 5
+        args.no_compile = True
     configure_process(_config("ddpg"))  # as lcbt-train: 1 thread, flush denormals, ...
     load = os.getloadavg()[0]
     ratios, milliseconds = {}, {}
+    compiled_ratios, compiled_ms = {}, {}
     for algo, make_pair in PAIRS.items():
-        torch.manual_seed(0)
-        per_update = time_pair(*make_pair(_config(algo)), args.updates, args.repeats)
-        ratios[algo] = per_update["ours"] / per_update["plain"]
-        milliseconds[algo] = {name: value * 1e3 for name, value in per_update.items()}
-        print(
-            f"{algo}: {milliseconds[algo]['ours']:.2f} ms per update through the loop, "
-            f"{milliseconds[algo]['plain']:.2f} ms in plain PyTorch: ratio {ratios[algo]:.3f}"
-        )
+        for compile, ratio, ms in (
+            (False, ratios, milliseconds),
+            (True, compiled_ratios, compiled_ms),
+        ):
+            if compile and args.no_compile:
+                continue
+            torch.manual_seed(0)
+            ours, plain = make_pair(_config(algo, compile))
+            if compile:  # the first calls compile: not timed
+                _block_seconds(ours, COMPILE_WARMUP)
+            per_update = time_pair(ours, plain, args.updates, args.repeats)
+            ratio[algo] = per_update["ours"] / per_update["plain"]
+            ms[algo] = {name: value * 1e3 for name, value in per_update.items()}
+            print(
+                f"{algo}{' --compile' if compile else ''}: {ms[algo]['ours']:.2f} ms per "
+                f"update through the loop, {ms[algo]['plain']:.2f} ms in plain PyTorch (eager): "
+                f"ratio {ratio[algo]:.3f}"
+            )
     env_step = time_env_steps(args.grow, args.steps, args.repeats)
     extra = env_step["attacked"] - env_step["unattacked"]
     formula_share = extra / (env_step["attacked"] + milliseconds["ddpg"]["ours"] / 1e3)
@@ -555,6 +584,8 @@ def main(argv: list[str] | None = None) -> dict:
     result = {
         "train_update_ratio_vs_plain": ratios,
         "train_update_ms": milliseconds,
+        "train_update_ratio_vs_plain_compiled": compiled_ratios,
+        "train_update_ms_compiled": compiled_ms,
         "attack_step_ratio_vs_unattacked": env_step["attacked"] / env_step["unattacked"],
         "attack_step_us": {
             "attacked": env_step["attacked"] * 1e6,

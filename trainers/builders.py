@@ -54,6 +54,7 @@ __all__ = [
     "clip_gradients",
     "FixedScale",
     "LerpSoftUpdate",
+    "LossCalls",
     "make_attack",
     "make_base_env",
     "make_collector",
@@ -556,6 +557,58 @@ class Agent:
     network: nn.Module
     exploration: tuple[nn.Module, str] | None
     activation: str
+
+
+class LossCalls:
+    """The calls of a TorchRL loss module that an update makes, as the module's own or compiled.
+
+    ``LossCalls(loss, ("value_loss", "actor_loss"), compile=True)`` has a ``value_loss`` and an
+    ``actor_loss`` attribute, each :func:`torch.compile` of a function of its own that calls the
+    module's method (one code object each, so that the two compiled graphs do not evict each
+    other); ``"forward"`` is also what calling the object does. With ``compile=False`` they are
+    the module's bound methods: the same call, eager. The module itself (its parameters, state
+    dict and checkpoint) is unchanged; only how its calls run differs (``--compile``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictModule
+        >>> from torchrl.modules import MLP, ValueOperator
+        >>> from torchrl.objectives import DDPGLoss
+        >>> actor = TensorDictModule(torch.nn.Linear(2, 1), ["observation"], ["action"])
+        >>> critic = ValueOperator(MLP(in_features=3, out_features=1), ["observation", "action"])
+        >>> loss = DDPGLoss(actor, critic)
+        >>> calls = LossCalls(loss, ("forward",), compile=False)
+        >>> calls.forward == loss.forward  # eager: the module's own call
+        True
+        >>> done = torch.zeros(4, 1, dtype=torch.bool)
+        >>> data = TensorDict(observation=torch.zeros(4, 2), action=torch.zeros(4, 1),
+        ...     next=TensorDict(observation=torch.ones(4, 2), reward=torch.ones(4, 1),
+        ...         done=done, terminated=done, batch_size=[4]), batch_size=[4])
+        >>> sorted(k for k in calls(data).keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_value']
+    """
+
+    def __init__(self, loss: LossModule, methods: Sequence[str], compile: bool) -> None:
+        self.module = loss
+        self.methods = tuple(methods)
+        for name in self.methods:
+            call = getattr(loss, name)
+            setattr(self, name, torch.compile(_own_code(call)) if compile else call)
+
+    def __call__(self, tensordict: TensorDictBase):
+        return self.forward(tensordict)
+
+
+def _own_code(method: Callable) -> Callable:
+    """A new function calling ``method``, with a code object of its own: torch.compile caches
+    graphs per code object, and TorchRL wraps every loss method in one shared wrapper."""
+
+    def call(tensordict):
+        return method(tensordict)
+
+    call.__code__ = call.__code__.replace(co_name=f"{method.__name__}_call")
+    return call
 
 
 def policy_mlp(policy: TensorDictSequential) -> nn.Module:

@@ -55,12 +55,12 @@ LOGGERS: tuple[str, ...] = typing.get_args(LoggerName)
 PRESETS: tuple[str, ...] = typing.get_args(PresetName)
 
 RUNTIME_FIELDS = frozenset(
-    {"resume", "out", "progress_bar", "num_threads", "flush_denormal", "device"}
+    {"resume", "out", "progress_bar", "num_threads", "flush_denormal", "device", "compile"}
     | {"wandb_project", "wandb_entity", "wandb_group", "wandb_tags", "wandb_mode"}
 )
 """Fields that may differ between a run and its ``--resume``: where and how fast a run computes and
 where it is shown, not what it computes (``flush_denormal`` changes no value above 1.2e-38; a
-checkpoint loads onto any ``--device``)."""
+checkpoint loads onto any ``--device``; ``compile`` computes the same losses, fused differently)."""
 
 
 class ConfigError(ValueError):
@@ -126,6 +126,8 @@ class Config:
     """torch.set_num_threads; 1 is fastest for these small networks and lets runs share cores (0: torch's choice)."""
     flush_denormal: bool = True
     """torch.set_flush_denormal (process-wide): subnormal floats (< 1.2e-38) count as 0 on the CPU, where Adam's decaying moments of dead ReLU units would slow every update (benchmarks/flush_denormal.py)."""
+    compile: bool = False
+    """torch.compile the loss module's calls of each update (forward and backward; TD3 then runs its twin critics through torch.vmap): the first updates take 10-60 s to compile (a C++ compiler is needed on the CPU), later ones about a third less time for DDPG, TD3 and SAC here (docs/performance.md); values differ from eager ones in the last bits."""
     device: str = "cpu"
     """Torch device of the networks and environments (checked before anything is written; may change on --resume)."""
 

@@ -16,6 +16,7 @@ from torchrl.objectives import DDPGLoss, SoftUpdate, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
     Agent,
     LerpSoftUpdate,
+    LossCalls,
     adam,
     clip_gradients,
     make_actor,
@@ -81,8 +82,11 @@ def make_optimizer(config: Config, loss: DDPGLoss):
     )
 
 
-def update(config: Config, loss: DDPGLoss, optimizer, target_updater: SoftUpdate, sample):
-    """One gradient update on a replay sample, then the soft update of the target networks."""
+def update(
+    config: Config, loss: DDPGLoss | LossCalls, optimizer, target_updater: SoftUpdate, sample
+):
+    """One gradient update on a replay sample, then the soft update of the target networks
+    (``loss``: the loss module or its :class:`LossCalls`, eager or compiled)."""
     losses = loss(sample)
     optimizer.zero_grad()
     (losses["loss_actor"] + losses["loss_value"]).backward()
@@ -107,6 +111,7 @@ def train(run: Run) -> dict[str, Any]:
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
     num_updates = updates_per_batch(config)
+    calls = LossCalls(loss, ("forward",), config.compile)  # --compile: torch.compile'd
 
     for batch in monitor.collect(collector):
         # the warm-up's random steps are kept, as the authors' DDPG does
@@ -114,7 +119,7 @@ def train(run: Run) -> dict[str, Any]:
         losses = None
         if monitor.learning:
             for _ in range(num_updates):
-                losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
+                losses = update(config, calls, optimizer, target_updater, replay_buffer.sample())
             sync_policy()
         monitor.end_batch(losses, num_updates if losses is not None else 0)
     return monitor.finish()

@@ -18,6 +18,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 from torchrl_lcbt.trainers.builders import (
     Agent,
+    LossCalls,
     adam,
     clip_gradients,
     make_collector,
@@ -88,6 +89,7 @@ def train(run: Run) -> dict[str, Any]:
     monitor = RunMonitor(
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
+    calls = LossCalls(loss, ("forward",), config.compile)  # --compile: torch.compile'd
 
     for batch in monitor.collect(collector):
         losses, updates = None, 0
@@ -97,7 +99,7 @@ def train(run: Run) -> dict[str, Any]:
                     advantage(batch)  # with the critic of this epoch
                 replay_buffer.extend(batch.reshape(-1))
                 for minibatch in replay_buffer:
-                    losses = loss(minibatch)
+                    losses = calls(minibatch)
                     total = sum(v for k, v in losses.items() if k.startswith("loss_"))
                     optimizer.zero_grad()
                     total.backward()

@@ -17,6 +17,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
     Agent,
     LerpSoftUpdate,
+    LossCalls,
     adam,
     clip_gradients,
     make_collector,
@@ -76,8 +77,11 @@ def make_optimizer(config: Config, loss: SACLoss):
     )
 
 
-def update(config: Config, loss: SACLoss, optimizer, target_updater: SoftUpdate, sample):
-    """One gradient update on a replay sample, then the soft update of the target critics."""
+def update(
+    config: Config, loss: SACLoss | LossCalls, optimizer, target_updater: SoftUpdate, sample
+):
+    """One gradient update on a replay sample, then the soft update of the target critics
+    (``loss``: the loss module or its :class:`LossCalls`, eager or compiled)."""
     losses = loss(sample)
     optimizer.zero_grad()
     (losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]).backward()
@@ -102,13 +106,14 @@ def train(run: Run) -> dict[str, Any]:
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
     num_updates = updates_per_batch(config)
+    calls = LossCalls(loss, ("forward",), config.compile)  # --compile: torch.compile'd
 
     for batch in monitor.collect(collector):
         replay_buffer.extend(replay_batch(batch, loss))
         losses = None
         if monitor.learning:
             for _ in range(num_updates):
-                losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
+                losses = update(config, calls, optimizer, target_updater, replay_buffer.sample())
             sync_policy()
         monitor.end_batch(losses, num_updates if losses is not None else 0)
     return monitor.finish()

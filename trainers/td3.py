@@ -20,6 +20,7 @@ from torchrl.objectives import SoftUpdate, TD3Loss, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
     Agent,
     LerpSoftUpdate,
+    LossCalls,
     adam,
     clip_gradients,
     make_actor,
@@ -57,8 +58,10 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         loss_function="l2",
         # On the CPU a loop over the two critics is a little faster than torch.vmap over them
         # (one TD3 update, CPU time, both in one process: 1.75x a plain-PyTorch update with vmap,
-        # 1.65x without; the pairs of benchmarks/train_step.py).
-        deactivate_vmap=torch.device(config.device).type == "cpu",
+        # 1.65x without; the pairs of benchmarks/train_step.py). Compiled, vmap: the loop's
+        # tensordict context changes a global dict at each call, which makes torch.compile
+        # recompile at every call.
+        deactivate_vmap=torch.device(config.device).type == "cpu" and not config.compile,
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     # sigma is set from the step count by the run's schedule (the authors' staircase);
@@ -109,7 +112,11 @@ def make_optimizer(config: Config, loss: TD3Loss) -> Optimizers:
 
 
 def update(
-    config: Config, loss: TD3Loss, optimizers: Optimizers, target_updater: SoftUpdate, sample
+    config: Config,
+    loss: TD3Loss | LossCalls,
+    optimizers: Optimizers,
+    target_updater: SoftUpdate,
+    sample,
 ) -> TensorDict:
     """One update of the critics on a replay sample; every ``policy_delay``-th one also updates
     the actor and soft-updates the target networks."""
@@ -146,13 +153,16 @@ def train(run: Run) -> dict[str, Any]:
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
     num_updates = updates_per_batch(config)
+    calls = LossCalls(
+        loss, ("value_loss", "actor_loss"), config.compile
+    )  # --compile: torch.compile'd
 
     for batch in monitor.collect(collector):
         replay_buffer.extend(replay_batch(batch, loss))
         losses = None
         if monitor.learning:
             for _ in range(num_updates):
-                losses = update(config, loss, optimizer, target_updater, replay_buffer.sample())
+                losses = update(config, calls, optimizer, target_updater, replay_buffer.sample())
             sync_policy()
         monitor.end_batch(losses, num_updates if losses is not None else 0)
     return monitor.finish()
