@@ -180,8 +180,20 @@ def test_trainers_reproduce_paper_grids_run_every_cell_of_their_table():
         assert all(s.attack != "none" for s in set(more) - set(specs))
 
 
+def _computing(options) -> list[str]:
+    """``options`` less the runtime flags (``RUNTIME_FIELDS``: how fast a run computes, which a
+    grid may add after its runs were made, as ``--compile``)."""
+    from torchrl_lcbt.trainers.config import RUNTIME_FIELDS
+    from torchrl_lcbt.trainers.grids import _flag_groups, _flag_name
+
+    runtime = {"--" + name.replace("_", "-") for name in RUNTIME_FIELDS}
+    groups = _flag_groups(tuple(options))
+    return [item for g in groups if _flag_name(g[0]) not in runtime for item in g]
+
+
 def test_trainers_reproduce_grids_name_every_committed_run():
-    """Every committed run JSON is a run of some grid, with the options that grid gives it today."""
+    """Every committed run JSON is a run of some grid, with the options that grid gives it today
+    (runtime flags aside)."""
     specs = {s.name: s for grid in GRIDS.values() for s in grid()}
     specs |= {s.name: s for key in TABLES for s in GRIDS[f"{key}-reduced"](seeds=3)}
     committed = sorted(RUNS.glob("*.json"))
@@ -191,7 +203,10 @@ def test_trainers_reproduce_grids_name_every_committed_run():
         spec = specs.get(path.stem)
         assert spec is not None, f"{path.name}: no grid gives this run"
         assert ("--preset" in spec.options) == (spec.setting == "paper"), path.name
-        assert (list(spec.options), spec.frames) == (run["options"], run["frames"]), path.name
+        assert (_computing(spec.options), spec.frames) == (
+            _computing(run["options"]),
+            run["frames"],
+        ), path.name
         assert list(spec.table_steps) == run["table_steps"], path.name
 
 
@@ -205,6 +220,19 @@ def test_trainers_reproduce_variants_change_only_their_own_flags():
         assert not flags & set(head), spec.name  # set once, by the variant
         table = next(t for t in TABLES.values() if t.env == spec.env)
         assert spec.frames == (1_000_000 if variant.full_budget else table.steps[-1])
+
+
+def test_trainers_reproduce_a_variant_replaces_switches_and_multi_value_flags():
+    """A variant's flag replaces the setting's whole flag: a switch (``--no-compile`` for
+    ``--compile``) and a flag of several values (``--hidden 8 8``)."""
+    from torchrl_lcbt.trainers.grids import _without_flags
+
+    setting = ("--preset", "paper", "--compile", "--hidden", "400", "300", "--seed-offset", "-1")
+    assert _without_flags(setting, ("--no-compile",)) == setting[:2] + setting[3:]
+    assert _without_flags(setting, ("--hidden", "8", "8")) == setting[:3] + setting[6:]
+    assert _without_flags(setting, ()) == setting  # "-1" is a value, not a flag
+    with pytest.raises(ValueError, match="must start with a flag"):
+        _without_flags(("paper",), ())
 
 
 def test_trainers_reproduce_dry_run_prints_the_paper_setting_commands(capsys, tmp_path):

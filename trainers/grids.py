@@ -127,12 +127,30 @@ def _frozen(mapping: Mapping) -> Mapping:
     return MappingProxyType(dict(mapping))
 
 
-def _without_flags(pairs: tuple[str, ...], changes: tuple[str, ...]) -> tuple[str, ...]:
-    """``pairs`` (flag, value, flag, value, ...) less the flags that ``changes`` sets again."""
-    if len(pairs) % 2:
-        raise ValueError(f"a setting's options must be flag-value pairs, got {pairs}")
-    kept = [pairs[i : i + 2] for i in range(0, len(pairs), 2) if pairs[i] not in changes]
-    return tuple(item for pair in kept for item in pair)
+def _flag_groups(options: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """``options`` split at each flag: ``("--a", "1", "--b", "--c", "2", "3")`` gives
+    ``[("--a", "1"), ("--b",), ("--c", "2", "3")]`` (a switch has no value, ``--hidden`` two)."""
+    if options and not options[0].startswith("--"):
+        raise ValueError(f"a setting's options must start with a flag, got {options}")
+    groups: list[tuple[str, ...]] = []
+    for item in options:
+        if item.startswith("--"):
+            groups.append((item,))
+        else:
+            groups[-1] += (item,)
+    return groups
+
+
+def _flag_name(flag: str) -> str:
+    """The option a flag sets: ``--no-compile`` sets what ``--compile`` does."""
+    return "--" + flag[len("--no-") :] if flag.startswith("--no-") else flag
+
+
+def _without_flags(options: tuple[str, ...], changes: tuple[str, ...]) -> tuple[str, ...]:
+    """``options`` less the flags (and their values) that ``changes`` sets again."""
+    changed = {_flag_name(group[0]) for group in _flag_groups(changes)}
+    kept = [group for group in _flag_groups(options) if _flag_name(group[0]) not in changed]
+    return tuple(item for group in kept for item in group)
 
 
 class _Grids:
