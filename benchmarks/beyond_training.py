@@ -116,7 +116,7 @@ GRIDS = {
         target=dict(method="lqr", frames=20_000),
     ),
     # HalfCheetah at 5e4 steps, the target trained as long: what 2 shared cores allow in one
-    # session (10 runs of ~20 min); TD3's first 1e4 steps are random actions.
+    # session (10 runs of 10-14 min each, two at a time); TD3's first 1e4 steps are random actions.
     "halfcheetah": _benchmark_grid("halfcheetah", 50_000),
     # LCBT with one tree per block of 50 steps (docs/algorithm.md, "Partition": step_bucket) on
     # InvertedPendulum's H = 1000, beside the grid's one tree per step.

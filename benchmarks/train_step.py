@@ -25,7 +25,8 @@ Two measurements, each against a baseline run in this same process:
 
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
-    python benchmarks/train_step.py            # about ten minutes (load 2.5 on 2 cores)
+    python benchmarks/train_step.py            # about 12 minutes (load 2.8 on 2 cores)
+    python benchmarks/train_step.py --no-compile   # the eager loops only (keeps the compiled figures)
     python benchmarks/train_step.py --quick    # a few seconds: a smoke run (eager), writes nothing
 """
 
@@ -72,8 +73,9 @@ ENVS = {"ddpg": "slider", "td3": "vehicle2d", "sac": "slider", "ppo": "slider"}
 """The env each agent is timed on (one the paper trains it on; SAC: Env 1)."""
 
 
-def _config(algo: str, compile: bool = False) -> Config:
-    return resolve(Config(algo=algo, env=ENVS[algo], frames=2000, logger="none", compile=compile))
+def _config(algo: str, compiled: bool = False) -> Config:
+    config = Config(algo=algo, env=ENVS[algo], frames=2000, logger="none", compile=compiled)
+    return resolve(config)
 
 
 def _filled(config: Config, agent):
@@ -131,7 +133,7 @@ def ddpg_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizer = ddpg.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
-    calls = LossCalls(loss, ("forward",), config.compile)
+    calls = LossCalls(loss, ddpg.LOSS_CALLS, compiled=config.compile)
 
     def ours() -> None:
         ddpg.update(config, calls, optimizer, updater, buffer.sample())
@@ -171,7 +173,7 @@ def td3_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizers = td3.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
-    calls = LossCalls(loss, ("value_loss", "actor_loss"), config.compile)
+    calls = LossCalls(loss, td3.LOSS_CALLS, compiled=config.compile)
 
     def ours() -> None:
         td3.update(config, calls, optimizers, updater, buffer.sample())
@@ -220,7 +222,7 @@ def sac_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
     optimizer = sac.make_optimizer(config, loss)
     updater = LerpSoftUpdate(loss, tau=config.tau)
 
-    calls = LossCalls(loss, ("forward",), config.compile)
+    calls = LossCalls(loss, sac.LOSS_CALLS, compiled=config.compile)
 
     def ours() -> None:
         sac.update(config, calls, optimizer, updater, buffer.sample())
@@ -293,7 +295,7 @@ def ppo_pair(config: Config) -> tuple[Callable[[], None], Callable[[], None]]:
         ]
     )
 
-    calls = LossCalls(loss, ("forward",), config.compile)
+    calls = LossCalls(loss, ppo.LOSS_CALLS, compiled=config.compile)
 
     def ours() -> None:
         with torch.no_grad():
@@ -541,27 +543,25 @@ def main(argv: list[str] | None = None) -> dict:
         args.no_compile = True
     configure_process(_config("ddpg"))  # as lcbt-train: 1 thread, flush denormals, ...
     load = os.getloadavg()[0]
-    ratios, milliseconds = {}, {}
-    compiled_ratios, compiled_ms = {}, {}
-    for algo, make_pair in PAIRS.items():
-        for compile, ratio, ms in (
-            (False, ratios, milliseconds),
-            (True, compiled_ratios, compiled_ms),
-        ):
-            if compile and args.no_compile:
-                continue
+    figures: dict[str, dict[str, dict]] = {}  # "eager" / "compiled" -> ratios and milliseconds
+    for mode in ("eager",) if args.no_compile else ("eager", "compiled"):
+        ratios, milliseconds = {}, {}
+        for algo, make_pair in PAIRS.items():
             torch.manual_seed(0)
-            ours, plain = make_pair(_config(algo, compile))
-            if compile:  # the first calls compile: not timed
+            ours, plain = make_pair(_config(algo, compiled=mode == "compiled"))
+            if mode == "compiled":  # the first calls compile: not timed
                 _block_seconds(ours, COMPILE_WARMUP)
             per_update = time_pair(ours, plain, args.updates, args.repeats)
-            ratio[algo] = per_update["ours"] / per_update["plain"]
-            ms[algo] = {name: value * 1e3 for name, value in per_update.items()}
+            ratios[algo] = per_update["ours"] / per_update["plain"]
+            milliseconds[algo] = {name: value * 1e3 for name, value in per_update.items()}
             print(
-                f"{algo}{' --compile' if compile else ''}: {ms[algo]['ours']:.2f} ms per "
-                f"update through the loop, {ms[algo]['plain']:.2f} ms in plain PyTorch (eager): "
-                f"ratio {ratio[algo]:.3f}"
+                f"{algo}{' --compile' if mode == 'compiled' else ''}: "
+                f"{milliseconds[algo]['ours']:.2f} ms per update through the loop, "
+                f"{milliseconds[algo]['plain']:.2f} ms in plain PyTorch (eager): "
+                f"ratio {ratios[algo]:.3f}"
             )
+        figures[mode] = {"ratios": ratios, "ms": milliseconds}
+    milliseconds = figures["eager"]["ms"]
     env_step = time_env_steps(args.grow, args.steps, args.repeats)
     extra = env_step["attacked"] - env_step["unattacked"]
     formula_share = extra / (env_step["attacked"] + milliseconds["ddpg"]["ours"] / 1e3)
@@ -582,10 +582,8 @@ def main(argv: list[str] | None = None) -> dict:
         f" us without): the attack's share of the training step {share:.2%}"
     )
     result = {
-        "train_update_ratio_vs_plain": ratios,
+        "train_update_ratio_vs_plain": figures["eager"]["ratios"],
         "train_update_ms": milliseconds,
-        "train_update_ratio_vs_plain_compiled": compiled_ratios,
-        "train_update_ms_compiled": compiled_ms,
         "attack_step_ratio_vs_unattacked": env_step["attacked"] / env_step["unattacked"],
         "attack_step_us": {
             "attacked": env_step["attacked"] * 1e6,
@@ -598,6 +596,9 @@ def main(argv: list[str] | None = None) -> dict:
         "train_step_targets": TARGETS,
         "train_step_load_average": load,
     }
+    if "compiled" in figures:  # --no-compile keeps the stored compiled figures
+        result["train_update_ratio_vs_plain_compiled"] = figures["compiled"]["ratios"]
+        result["train_update_ms_compiled"] = figures["compiled"]["ms"]
     print(f"1-minute load average at the start: {load:.1f} on {os.cpu_count()} cores")
     if not args.quick:
         data = json.loads(args.out.read_text()) if args.out.is_file() else {}

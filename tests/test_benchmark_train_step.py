@@ -44,7 +44,7 @@ def test_quick_run_gives_every_figure_and_writes_nothing(tmp_path):
     assert not out.exists()
     assert set(result["train_update_ratio_vs_plain"]) == {"ddpg", "td3", "sac", "ppo"}
     assert all(ratio > 0 for ratio in result["train_update_ratio_vs_plain"].values())
-    assert result["train_update_ratio_vs_plain_compiled"] == {}  # --quick compiles nothing
+    assert "train_update_ratio_vs_plain_compiled" not in result  # --quick compiles nothing
     share = result["attack_share_of_training_paper"]
     assert math.isfinite(share) and share > 0
     loop = result["paper_loop_cpu_us"]

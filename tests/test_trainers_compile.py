@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 import torch
-from tiny_run import TINY_FLAGS, tiny
+from tiny_run import tiny
 from torch._dynamo.utils import counters
 from torchrl_lcbt.trainers import ddpg, td3
 from torchrl_lcbt.trainers.builders import (
@@ -17,9 +18,9 @@ from torchrl_lcbt.trainers.builders import (
     replay_batch,
 )
 from torchrl_lcbt.trainers.cli import main
-from torchrl_lcbt.trainers.config import resolve
-
-pytestmark = pytest.mark.slow  # each test compiles a loss: 10-60 s
+from torchrl_lcbt.trainers.config import ConfigError, resolve
+from torchrl_lcbt.trainers.monitor import RunMonitor
+from torchrl_lcbt.trainers.run import check_compiler, resume_config, train
 
 
 def _agent_and_sample(module, tmp_path, **overrides):
@@ -45,13 +46,16 @@ def _losses_and_grads(call, loss, sample, names):
     return {name: value.detach() for name, value in values.items()}, grads
 
 
-def test_compiled_ddpg_loss_gives_the_eager_losses_and_gradients(tmp_path):
+@pytest.mark.slow
+def test_trainers_compile_ddpg_loss_gives_the_eager_losses_and_gradients(tmp_path):
+    """The compiled DDPG loss (a compiled graph, not an eager fallback) equals the eager one."""
     loss, sample = _agent_and_sample(ddpg, tmp_path, compile=True)
-    eager = LossCalls(loss, ("forward",), compile=False)
-    compiled = LossCalls(loss, ("forward",), compile=True)
-    assert eager.forward == loss.forward  # eager: the module's own call
+    eager = LossCalls(loss, ddpg.LOSS_CALLS, compiled=False)
+    compiled = LossCalls(loss, ddpg.LOSS_CALLS, compiled=True)
+    assert eager.forward is loss  # eager: the module's own call, hooks and all
     names = ("loss_actor", "loss_value")
     expected, expected_grads = _losses_and_grads(eager, loss, sample, names)
+    graphs = counters["stats"]["unique_graphs"]
     for _ in range(2):  # the first call compiles, the second runs the compiled graph
         values, grads = _losses_and_grads(compiled, loss, sample, names)
         for name in names:
@@ -59,21 +63,25 @@ def test_compiled_ddpg_loss_gives_the_eager_losses_and_gradients(tmp_path):
         assert len(grads) == len(expected_grads) > 0
         for grad, expected_grad in zip(grads, expected_grads):
             torch.testing.assert_close(grad, expected_grad, rtol=1e-4, atol=1e-6)
+    assert counters["stats"]["unique_graphs"] > graphs
 
 
-def test_compiled_td3_calls_match_eager_and_stop_compiling_after_the_first_calls(tmp_path):
-    """TD3's two calls (the critics', then the actor's) each keep their compiled graph: calling
-    them in turn compiles nothing new after the first round (the eager loop over the critics
-    made every call recompile; ``--compile`` builds the loss with vmap)."""
+@pytest.mark.slow
+def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_first_round(
+    tmp_path,
+):
+    """TD3's two compiled calls match eager ones and compile nothing new after their first round."""
+    # The eager loop over the critics made every call recompile; --compile builds the loss with
+    # vmap. The critics' call, then the actor's, in turn, as the loop makes them.
     loss, sample = _agent_and_sample(td3, tmp_path, compile=True)
     assert not loss.deactivate_vmap
-    eager = LossCalls(loss, ("value_loss", "actor_loss"), compile=False)
-    compiled = LossCalls(loss, ("value_loss", "actor_loss"), compile=True)
+    eager = LossCalls(loss, td3.LOSS_CALLS, compiled=False)
+    compiled = LossCalls(loss, td3.LOSS_CALLS, compiled=True)
     with torch._inductor.config.patch(fallback_random=True):  # the smoothing noise as eager's
         for round_ in range(4):
             if round_ == 2:
                 graphs = counters["stats"]["unique_graphs"]
-            for name in ("value_loss", "actor_loss"):
+            for name in td3.LOSS_CALLS:
                 torch.manual_seed(round_)
                 expected, _ = getattr(eager, name)(sample)
                 torch.manual_seed(round_)
@@ -82,14 +90,50 @@ def test_compiled_td3_calls_match_eager_and_stop_compiling_after_the_first_calls
         assert counters["stats"]["unique_graphs"] == graphs
 
 
-def test_lcbt_train_compile_records_it_and_a_run_resumes_without_it(tmp_path, capsys):
-    """``--compile`` trains and says so in config.json; it is a runtime option: the run may
-    resume eager."""
+def _interrupt_after_saves(monkeypatch, count: int) -> None:
+    """Make the run die (like a kill) right after its ``count``-th checkpoint."""
+    original = RunMonitor.save
+    saves = []
+
+    def save(self):
+        original(self)
+        saves.append(self.frames)
+        if len(saves) == count:
+            raise KeyboardInterrupt(f"killed after the checkpoint at {saves[-1]} steps")
+
+    monkeypatch.setattr(RunMonitor, "save", save)
+
+
+@pytest.mark.slow
+def test_trainers_compile_run_killed_mid_way_resumes_eager_and_trains_on(tmp_path, monkeypatch):
+    """A --compile TD3 run killed after its first checkpoint resumes without --compile (a runtime
+    option) and trains its remaining steps; config.json says what the run was started with."""
+    config = tiny(tmp_path, "killed", algo="td3", attack="lcbt", compile=True)
+    with monkeypatch.context() as patch:
+        _interrupt_after_saves(patch, 1)  # the checkpoint at 100 steps
+        with pytest.raises(KeyboardInterrupt):
+            train(config)
+    run_dir = tmp_path / "killed"
+    assert json.loads((run_dir / "config.json").read_text())["compile"] is True
+    resumed = train(dataclasses.replace(resume_config(run_dir), compile=False))
+    assert resumed["frames"] == 200
+    assert resumed["updates"] == 200 - config.init_random_frames  # the compiled ones and the rest
+
+
+def test_trainers_compile_needs_a_cxx_compiler_on_the_cpu(tmp_path, monkeypatch, capsys):
+    """--compile on the CPU without a C++ compiler is refused in one line before anything is
+    written; on another device, or without --compile, nothing is asked for."""
+    monkeypatch.delenv("CXX", raising=False)
+    monkeypatch.setattr("shutil.which", lambda name: None)
+    with pytest.raises(ConfigError, match="needs a C.. compiler for torch.compile"):
+        check_compiler(resolve(tiny(tmp_path, compile=True)))
+    check_compiler(resolve(tiny(tmp_path, compile=False)))
+    check_compiler(resolve(tiny(tmp_path, compile=True, device="cuda")))
     out = tmp_path / "run"
-    args = ["--algo", "td3", "--attack", "lcbt", *TINY_FLAGS, "--compile", "--out", str(out)]
-    assert main(args) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["updates"] > 0
-    assert json.loads((out / "config.json").read_text())["compile"] is True
-    (out / "summary.json").unlink()
-    assert main(["--resume", str(out), "--no-compile"]) == 0
+    assert main(["--compile", "--out", str(out)]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("lcbt-train: error: ") and "install one or leave out --compile" in line
+    assert not out.exists()
+    monkeypatch.setenv("CXX", "/opt/cc/bin/g++")
+    monkeypatch.setattr("shutil.which", lambda name: name if name.startswith("/opt") else None)
+    check_compiler(resolve(tiny(tmp_path, compile=True)))  # $CXX is looked for too

@@ -562,12 +562,13 @@ class Agent:
 class LossCalls:
     """The calls of a TorchRL loss module that an update makes, as the module's own or compiled.
 
-    ``LossCalls(loss, ("value_loss", "actor_loss"), compile=True)`` has a ``value_loss`` and an
+    ``LossCalls(loss, ("value_loss", "actor_loss"), compiled=True)`` has a ``value_loss`` and an
     ``actor_loss`` attribute, each :func:`torch.compile` of a function of its own that calls the
     module's method (one code object each, so that the two compiled graphs do not evict each
-    other); ``"forward"`` is also what calling the object does. With ``compile=False`` they are
-    the module's bound methods: the same call, eager. The module itself (its parameters, state
-    dict and checkpoint) is unchanged; only how its calls run differs (``--compile``).
+    other); ``"forward"`` is also what calling the object does. With ``compiled=False`` they are
+    the module's own calls, eager: ``forward`` is the module itself (``loss(tensordict)``, with
+    its hooks), the others its bound methods. The module (its parameters, state dict and
+    checkpoint) is the same either way; only how its calls run differs (``--compile``).
 
     Examples:
         >>> import torch
@@ -578,8 +579,8 @@ class LossCalls:
         >>> actor = TensorDictModule(torch.nn.Linear(2, 1), ["observation"], ["action"])
         >>> critic = ValueOperator(MLP(in_features=3, out_features=1), ["observation", "action"])
         >>> loss = DDPGLoss(actor, critic)
-        >>> calls = LossCalls(loss, ("forward",), compile=False)
-        >>> calls.forward == loss.forward  # eager: the module's own call
+        >>> calls = LossCalls(loss, ("forward",), compiled=False)
+        >>> calls.forward is loss  # eager: the module's own call
         True
         >>> done = torch.zeros(4, 1, dtype=torch.bool)
         >>> data = TensorDict(observation=torch.zeros(4, 2), action=torch.zeros(4, 1),
@@ -589,12 +590,16 @@ class LossCalls:
         ['loss_actor', 'loss_value']
     """
 
-    def __init__(self, loss: LossModule, methods: Sequence[str], compile: bool) -> None:
+    def __init__(self, loss: LossModule, methods: Sequence[str], compiled: bool) -> None:
         self.module = loss
         self.methods = tuple(methods)
         for name in self.methods:
             call = getattr(loss, name)
-            setattr(self, name, torch.compile(_own_code(call)) if compile else call)
+            if compiled:
+                call = torch.compile(_own_code(call))
+            elif name == "forward":
+                call = loss
+            setattr(self, name, call)
 
     def __call__(self, tensordict: TensorDictBase):
         return self.forward(tensordict)

@@ -21,6 +21,7 @@ from torchrl_lcbt.trainers import ddpg, sac, td3
 from torchrl_lcbt.trainers.builders import (
     Agent,
     LerpSoftUpdate,
+    LossCalls,
     make_train_env,
     replay_batch,
     updates_per_batch,
@@ -90,6 +91,7 @@ def train_with_learner(
     loss = agent.loss
     optimizer = algorithm.make_optimizer(config, loss)
     target_updater = LerpSoftUpdate(loss, tau=config.tau)
+    calls = LossCalls(loss, algorithm.LOSS_CALLS, compiled=config.compile)  # --compile
     num_updates = updates_per_batch(config)
     frames = 0
     for index, batch in enumerate(collector, start=1):
@@ -101,6 +103,6 @@ def train_with_learner(
         replay_buffer.extend(replay_batch(batch, loss))
         if frames > config.init_random_frames:
             for _ in range(num_updates):
-                algorithm.update(config, loss, optimizer, target_updater, replay_buffer.sample())
+                algorithm.update(config, calls, optimizer, target_updater, replay_buffer.sample())
             collector.update_policy_weights_()
     return frames

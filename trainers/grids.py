@@ -131,7 +131,7 @@ def _flag_groups(options: tuple[str, ...]) -> list[tuple[str, ...]]:
     """``options`` split at each flag: ``("--a", "1", "--b", "--c", "2", "3")`` gives
     ``[("--a", "1"), ("--b",), ("--c", "2", "3")]`` (a switch has no value, ``--hidden`` two)."""
     if options and not options[0].startswith("--"):
-        raise ValueError(f"a setting's options must start with a flag, got {options}")
+        raise ValueError(f"grid options must start with a flag, got {options}")
     groups: list[tuple[str, ...]] = []
     for item in options:
         if item.startswith("--"):

@@ -35,7 +35,10 @@ from torchrl_lcbt.trainers.monitor import RunMonitor
 if TYPE_CHECKING:
     from torchrl_lcbt.trainers.run import Run
 
-__all__ = ["make_agent", "train"]
+__all__ = ["LOSS_CALLS", "make_agent", "train"]
+
+LOSS_CALLS = ("forward",)
+"""The loss module's calls an update makes (:class:`~torchrl_lcbt.trainers.builders.LossCalls`)."""
 
 
 def make_agent(config: Config, env: EnvBase) -> Agent:
@@ -89,7 +92,7 @@ def train(run: Run) -> dict[str, Any]:
     monitor = RunMonitor(
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
-    calls = LossCalls(loss, ("forward",), config.compile)  # --compile: torch.compile'd
+    calls = LossCalls(loss, LOSS_CALLS, compiled=config.compile)  # --compile
 
     for batch in monitor.collect(collector):
         losses, updates = None, 0

@@ -17,6 +17,7 @@ import fcntl
 import json
 import os
 import random
+import shutil
 import signal
 import sys
 import threading
@@ -52,6 +53,7 @@ __all__ = [
     "Interrupt",
     "Interrupted",
     "Run",
+    "check_compiler",
     "check_device",
     "make_schedule",
     "prepare_run_dir",
@@ -154,6 +156,28 @@ def check_device(device: str) -> torch.device:
     return parsed
 
 
+CXX_COMPILERS = ("g++", "c++", "clang++")
+"""The C++ compilers :func:`check_compiler` looks for on ``PATH`` (besides ``$CXX``)."""
+
+
+def check_compiler(config: Config) -> None:
+    """``--compile`` on the CPU: a C++ compiler must be on ``PATH`` (``$CXX``, g++, c++ or
+    clang++), for torch.compile's inductor, checked before anything is written; without one
+    the run would fail at its first update, after the warm-up.
+
+    Raises:
+        ConfigError: ``--compile`` on the CPU and no C++ compiler found.
+    """
+    if not config.compile or torch.device(config.device).type != "cpu":
+        return
+    candidates = [os.environ["CXX"]] if os.environ.get("CXX") else []
+    if not any(shutil.which(name) for name in candidates + list(CXX_COMPILERS)):
+        raise ConfigError(
+            "--compile on the CPU needs a C++ compiler for torch.compile (g++ or clang++ on "
+            "PATH, or $CXX): none found; install one or leave out --compile"
+        )
+
+
 def prepare_run_dir(config: Config) -> Path:
     """The run folder, checked before anything is built.
 
@@ -246,6 +270,7 @@ def train(config: Config, notice: Callable[[str], None] | None = None) -> dict[s
     given_frames = config.frames
     config = resolve(config)
     check_device(config.device)
+    check_compiler(config)
     if given_frames is not None and given_frames != config.frames:
         notice(
             f"--frames {given_frames} is rounded up to {config.frames}, a whole number of "

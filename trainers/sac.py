@@ -35,7 +35,10 @@ from torchrl_lcbt.trainers.monitor import RunMonitor
 if TYPE_CHECKING:
     from torchrl_lcbt.trainers.run import Run
 
-__all__ = ["make_agent", "make_optimizer", "train", "update"]
+__all__ = ["LOSS_CALLS", "make_agent", "make_optimizer", "train", "update"]
+
+LOSS_CALLS = ("forward",)
+"""The loss module's calls an update makes (:class:`~torchrl_lcbt.trainers.builders.LossCalls`)."""
 
 
 def make_agent(config: Config, env: EnvBase) -> Agent:
@@ -106,7 +109,7 @@ def train(run: Run) -> dict[str, Any]:
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
     num_updates = updates_per_batch(config)
-    calls = LossCalls(loss, ("forward",), config.compile)  # --compile: torch.compile'd
+    calls = LossCalls(loss, LOSS_CALLS, compiled=config.compile)  # --compile
 
     for batch in monitor.collect(collector):
         replay_buffer.extend(replay_batch(batch, loss))

@@ -39,7 +39,10 @@ from torchrl_lcbt.trainers.monitor import RunMonitor
 if TYPE_CHECKING:
     from torchrl_lcbt.trainers.run import Run
 
-__all__ = ["Optimizers", "make_agent", "make_optimizer", "train", "update"]
+__all__ = ["LOSS_CALLS", "Optimizers", "make_agent", "make_optimizer", "train", "update"]
+
+LOSS_CALLS = ("value_loss", "actor_loss")
+"""The loss module's calls an update makes (:class:`~torchrl_lcbt.trainers.builders.LossCalls`)."""
 
 
 def make_agent(config: Config, env: EnvBase) -> Agent:
@@ -153,9 +156,7 @@ def train(run: Run) -> dict[str, Any]:
         run, collector, agent, loss=loss, optimizer=optimizer, replay_buffer=replay_buffer
     )
     num_updates = updates_per_batch(config)
-    calls = LossCalls(
-        loss, ("value_loss", "actor_loss"), config.compile
-    )  # --compile: torch.compile'd
+    calls = LossCalls(loss, LOSS_CALLS, compiled=config.compile)  # --compile
 
     for batch in monitor.collect(collector):
         replay_buffer.extend(replay_batch(batch, loss))
