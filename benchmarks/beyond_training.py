@@ -502,8 +502,8 @@ def plot(results: Path = RESULTS) -> list[Path]:
             variant = f" {run['variant']}" if run.get("variant") else ""
             curves, label = run["curves"], f"{run['attack']}{variant} s{run['seed']}"
             style = dict(color=_COLORS.get(run["attack"]), alpha=0.8, label=label)
-            if variant:
-                style.update(color=None, linestyle="--")
+            if variant:  # the attack's colour, dashed
+                style.update(linestyle="--")
             similarity = curves["eval/similarity"]
             points = [(x, y) for x, y in zip(curves["frames"], similarity) if y is not None]
             if points:
