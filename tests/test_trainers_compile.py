@@ -7,7 +7,7 @@ import json
 
 import pytest
 import torch
-from tiny_run import tiny
+from tiny_run import interrupt_after_saves, tiny
 from torch._dynamo.utils import counters
 from torchrl_lcbt.trainers import ddpg, td3
 from torchrl_lcbt.trainers.builders import (
@@ -19,7 +19,6 @@ from torchrl_lcbt.trainers.builders import (
 )
 from torchrl_lcbt.trainers.cli import main
 from torchrl_lcbt.trainers.config import ConfigError, resolve
-from torchrl_lcbt.trainers.monitor import RunMonitor
 from torchrl_lcbt.trainers.run import check_compiler, resume_config, train
 
 
@@ -90,27 +89,13 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
         assert counters["stats"]["unique_graphs"] == graphs
 
 
-def _interrupt_after_saves(monkeypatch, count: int) -> None:
-    """Make the run die (like a kill) right after its ``count``-th checkpoint."""
-    original = RunMonitor.save
-    saves = []
-
-    def save(self):
-        original(self)
-        saves.append(self.frames)
-        if len(saves) == count:
-            raise KeyboardInterrupt(f"killed after the checkpoint at {saves[-1]} steps")
-
-    monkeypatch.setattr(RunMonitor, "save", save)
-
-
 @pytest.mark.slow
 def test_trainers_compile_run_killed_mid_way_resumes_eager_and_trains_on(tmp_path, monkeypatch):
     """A --compile TD3 run killed after its first checkpoint resumes without --compile (a runtime
     option) and trains its remaining steps; config.json says what the run was started with."""
     config = tiny(tmp_path, "killed", algo="td3", attack="lcbt", compile=True)
     with monkeypatch.context() as patch:
-        _interrupt_after_saves(patch, 1)  # the checkpoint at 100 steps
+        interrupt_after_saves(patch, 1)  # the checkpoint at 100 steps
         with pytest.raises(KeyboardInterrupt):
             train(config)
     run_dir = tmp_path / "killed"

@@ -8,7 +8,7 @@ import math
 
 import pytest
 import torch
-from tiny_run import tiny
+from tiny_run import interrupt_after_saves, tiny
 from torchrl_lcbt.trainers import ddpg
 from torchrl_lcbt.trainers.builders import (
     make_attack,
@@ -18,7 +18,6 @@ from torchrl_lcbt.trainers.builders import (
     replay_batch,
 )
 from torchrl_lcbt.trainers.config import resolve
-from torchrl_lcbt.trainers.monitor import RunMonitor
 from torchrl_lcbt.trainers.run import resume_config, train
 
 torch.set_num_threads(1)
@@ -119,20 +118,6 @@ def test_trainers_attack_changes_executed_action_not_stored_action(tmp_path):
     assert attack.attack_cost == int(attacked.sum())
 
 
-def _interrupt_after_saves(monkeypatch, count: int) -> None:
-    """Make the run die (like a kill) right after its ``count``-th checkpoint."""
-    original = RunMonitor.save
-    calls = []
-
-    def save(self):
-        original(self)
-        calls.append(self.frames)
-        if len(calls) == count:
-            raise KeyboardInterrupt(f"killed after the checkpoint at {calls[-1]} steps")
-
-    monkeypatch.setattr(RunMonitor, "save", save)
-
-
 @pytest.mark.parametrize("flush", [True, False])
 def test_trainers_flush_denormal_sets_the_cpu_mode(tmp_path, flush):
     """--flush-denormal (the default) makes subnormal floats count as 0; off, they keep their value."""
@@ -155,7 +140,7 @@ def test_trainers_resume_continues_killed_run_exactly(tmp_path, monkeypatch, alg
     straight = train(tiny(tmp_path, "straight", **kwargs))
 
     with monkeypatch.context() as patch:
-        _interrupt_after_saves(patch, 2)  # checkpoints at 100 and 200 steps
+        interrupt_after_saves(patch, 2)  # checkpoints at 100 and 200 steps
         with pytest.raises(KeyboardInterrupt):
             train(tiny(tmp_path, "killed", **kwargs))
     killed_dir = tmp_path / "killed"

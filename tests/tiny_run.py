@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from torchrl_lcbt.trainers.config import Config
+from torchrl_lcbt.trainers.monitor import RunMonitor
 
 
 def tiny(tmp_path, name: str = "run", **overrides) -> Config:
@@ -39,3 +40,17 @@ TINY_FLAGS = [
     "--no-progress-bar",
 ]  # fmt: skip
 """``lcbt-train`` flags of a 40-step run with one checkpoint at its end (the benchmark envs' tests)."""
+
+
+def interrupt_after_saves(monkeypatch, count: int) -> None:
+    """Make a run die (like a kill) right after its ``count``-th checkpoint."""
+    original = RunMonitor.save
+    saves = []
+
+    def save(self):
+        original(self)
+        saves.append(self.frames)
+        if len(saves) == count:
+            raise KeyboardInterrupt(f"killed after the checkpoint at {saves[-1]} steps")
+
+    monkeypatch.setattr(RunMonitor, "save", save)
