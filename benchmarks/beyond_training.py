@@ -341,15 +341,20 @@ def objective_return(run_dir: Path, episodes: int = 5) -> dict:
 
 def add_objective_returns(runs_dir: Path, results: Path = RESULTS, episodes: int = 5) -> list[str]:
     """Adds :func:`objective_return` to the results JSON of every finished benchmark run whose
-    folder is in ``runs_dir`` (DDPG/TD3, a Gymnasium benchmark); returns the names done."""
+    folder is in ``runs_dir`` (DDPG/TD3, a Gymnasium benchmark) and that has none for its last
+    step yet; returns the names done."""
+    from torchrl_lcbt.envs import SETTINGS
+
     done = []
     for path in sorted((results / "runs").glob("*.json")):
         run = json.loads(path.read_text())
         run_dir = runs_dir / run.get("name", path.stem)
         if run.get("status") or run.get("variant", "").startswith("target"):
             continue
-        if run["env"] not in ("pendulum", "invertedpendulum", "halfcheetah"):
+        if SETTINGS[run["env"]].gym_id is None:  # not a benchmark: no target objective
             continue
+        if run.get("objective_return_frames") == run["frames"]:
+            continue  # measured already
         if not (run_dir / "checkpoint.pt").exists():
             continue
         measured = objective_return(run_dir, episodes)
