@@ -70,10 +70,11 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
     tmp_path,
 ):
     """TD3's two compiled calls match eager ones and compile nothing new after their first round."""
-    # The eager loop over the critics made every call recompile; --compile builds the loss with
-    # vmap. The critics' call, then the actor's, in turn, as the loop makes them.
+    # The loop over the critics (on the CPU) enters a TensorDict context that moves the version
+    # of pytree's registry at every call: without LossCalls' guard filter every call recompiled.
+    # The critics' call, then the actor's, in turn, as the loop makes them.
     loss, sample = _agent_and_sample(td3, tmp_path, compile=True)
-    assert not loss.deactivate_vmap
+    assert loss.deactivate_vmap
     eager = LossCalls(loss, td3.LOSS_CALLS, compiled=False)
     compiled = LossCalls(loss, td3.LOSS_CALLS, compiled=True)
     with torch._inductor.config.patch(fallback_random=True):  # the smoothing noise as eager's

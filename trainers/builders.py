@@ -596,13 +596,34 @@ class LossCalls:
         for name in self.methods:
             call = getattr(loss, name)
             if compiled:
-                call = torch.compile(_own_code(call))
+                call = torch.compile(_own_code(call), options={"guard_filter_fn": keep_guard})
             elif name == "forward":
                 call = loss
             setattr(self, name, call)
 
     def __call__(self, tensordict: TensorDictBase):
         return self.forward(tensordict)
+
+
+def keep_guard(guards: Sequence) -> list[bool]:
+    """The ``guard_filter_fn`` of :class:`LossCalls`' compiled calls: every guard but those on the
+    version of pytree's registry of node types (``torch.utils._pytree.SUPPORTED_NODES``).
+
+    TensorDict's ``_exclude_td_from_pytree``, which TorchRL's loop over a loss's twin critics
+    enters at every call (``deactivate_vmap=True``), pops TensorDict's entries from that registry
+    and puts them back: the registry holds the same types after each call, but its version has
+    moved, so a graph guarding the version recompiled at every call (and torch.compile gave up
+    after 8). The graph does not depend on the version, only on the registered types, which
+    stay the same (registering a new type between two calls is what the guard would have seen).
+    Every other guard is kept.
+
+    Examples:
+        >>> from types import SimpleNamespace as Guard
+        >>> keep_guard([Guard(name="L['tensordict']"),
+        ...             Guard(name="G['__import_torch_dot_utils_dot__pytree'].SUPPORTED_NODES")])
+        [True, False]
+    """
+    return ["SUPPORTED_NODES" not in guard.name for guard in guards]
 
 
 def _own_code(method: Callable) -> Callable:

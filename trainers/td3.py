@@ -59,12 +59,11 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         policy_noise=config.policy_noise,
         noise_clip=config.noise_clip,
         loss_function="l2",
-        # On the CPU a loop over the two critics is a little faster than torch.vmap over them
-        # (one TD3 update, CPU time, both in one process: 1.75x a plain-PyTorch update with vmap,
-        # 1.65x without; the pairs of benchmarks/train_step.py). Compiled, vmap: the loop's
-        # tensordict context changes a global dict at each call, which makes torch.compile
-        # recompile at every call.
-        deactivate_vmap=torch.device(config.device).type == "cpu" and not config.compile,
+        # On the CPU a loop over the two critics is faster than torch.vmap over them, eager
+        # (1.75x a plain-PyTorch update with vmap, 1.65x without) and compiled (vmap's batched
+        # matrix products: 1.56x against 1.20x); the pairs of benchmarks/train_step.py. Compiled,
+        # the loop needs LossCalls' guard filter (builders.keep_guard).
+        deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     # sigma is set from the step count by the run's schedule (the authors' staircase);
