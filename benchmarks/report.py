@@ -286,7 +286,9 @@ def _kept_sections(page: str) -> list[str]:
             keeping = line.startswith(KEPT_SECTIONS)
         if keeping:
             kept.append(line)
-    return kept
+    while kept and not kept[-1].strip():  # the page adds its own blank lines around sections
+        kept.pop()
+    return [*kept, ""] if kept else kept
 
 
 if __name__ == "__main__":

@@ -54,3 +54,6 @@ def test_benchmark_report_keeps_the_training_loops_section():
         "",
     ]
     assert report._kept_sections("") == []
+    # Rendering the page again does not add blank lines to the section each time.
+    padded = page.replace("DDPG 1.24\n", "DDPG 1.24\n\n\n\n")
+    assert report._kept_sections(padded) == report._kept_sections(page)
