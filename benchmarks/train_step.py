@@ -21,7 +21,10 @@ Two measurements, each against a baseline run in this same process:
   divided by the whole attacked loop step (blocks of ``--loop-steps``): the attack's share of
   training time, ``attack_share_of_training_paper`` (target <= 2 %). Also printed and kept: an
   env step alone (``env.rollout``), attacked against unattacked, and the earlier estimate
-  ``(attacked env step - unattacked env step) / (attacked env step + one DDPG update)``.
+  ``(attacked env step - unattacked env step) / (attacked env step + one DDPG update)``. Unless
+  ``--no-compile``, the attacked loop once more with the loop's ``--compile`` (as the
+  paper-setting grids of ``lcbt-reproduce`` run it): ``attack_share_of_training_paper_compiled``,
+  the same attack and carrying over a shorter step.
 
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
@@ -440,7 +443,7 @@ class PaperLoop:
     evaluation) is left out.
     """
 
-    def __init__(self, env: str, grow: int) -> None:
+    def __init__(self, env: str, grow: int, compiled: bool = False) -> None:
         config = resolve(
             Config(
                 algo="ddpg",
@@ -450,6 +453,7 @@ class PaperLoop:
                 frames=10**7,
                 init_random_frames=grow,
                 logger="none",
+                compile=compiled,
             )
         )
         self.config = config
@@ -466,6 +470,8 @@ class PaperLoop:
         self.buffer = make_off_policy_buffer(config)
         self.optimizer = ddpg.make_optimizer(config, self.agent.loss)
         self.updater = LerpSoftUpdate(self.agent.loss, tau=config.tau)
+        # the loop's loss calls: the module's own, or compiled (``--compile``)
+        self.loss_calls = LossCalls(self.agent.loss, ddpg.LOSS_CALLS, compiled=compiled)
         for _ in range(grow):
             self.buffer.extend(replay_batch(next(self.batches), self.agent.loss))
 
@@ -487,17 +493,23 @@ class PaperLoop:
         for _ in range(steps):
             self.buffer.extend(replay_batch(next(self.batches), loss))
             if learn:
-                ddpg.update(config, loss, self.optimizer, self.updater, self.buffer.sample())
+                ddpg.update(
+                    config, self.loss_calls, self.optimizer, self.updater, self.buffer.sample()
+                )
                 self.sync_policy()
         seconds = (time.process_time() - start) / steps
         return seconds, (self.attack_seconds - attack) / steps
 
 
-def time_paper_loop(grow: int, steps: int, repeats: int) -> dict[str, float]:
+def time_paper_loop(
+    grow: int, steps: int, repeats: int, compiled: bool = False
+) -> dict[str, float]:
     """Per-step CPU seconds of the paper-setting DDPG loop, medians over ``repeats`` blocks.
 
     * ``attacked_loop``: the whole attacked step (blocks of ``steps``), and ``attack_code``: the
-      attack's own calls within it;
+      attack's own calls within it; with ``compiled``, also ``attacked_loop_compiled`` and
+      ``attack_code_compiled``: the same with the loop's ``--compile`` (the paper-setting grids
+      of ``lcbt-reproduce`` use it), after :data:`COMPILE_WARMUP` untimed steps;
     * ``record`` and ``unattacked``: collection and replay write alone (blocks of ``10 * steps``,
       alternating) with :class:`RecordOnly` and with no transform, on the same dynamics (the
       attack's replacements end the slider's episodes sooner, which changes how often the env
@@ -506,18 +518,24 @@ def time_paper_loop(grow: int, steps: int, repeats: int) -> dict[str, float]:
     """
     torch.manual_seed(0)
     loops = {name: PaperLoop(name, grow) for name in ("lcbt", "record", "none")}
+    if compiled:
+        loops["lcbt-compiled"] = PaperLoop("lcbt", grow, compiled=True)
+        loops["lcbt-compiled"].seconds(COMPILE_WARMUP)  # compiles: not timed
     for loop in loops.values():  # warm-up: allocator, Adam's state
         loop.seconds(max(steps // 10, 1))
-    seconds: dict[str, list[float]] = {
-        name: [] for name in ("attacked_loop", "attack_code", "record", "unattacked")
-    }
+    names = ["attacked_loop", "attack_code", "record", "unattacked"]
+    if compiled:
+        names += ["attacked_loop_compiled", "attack_code_compiled"]
+    seconds: dict[str, list[float]] = {name: [] for name in names}
     for _ in range(repeats):
         for name in ("record", "none"):
             key = "record" if name == "record" else "unattacked"
             seconds[key].append(loops[name].seconds(10 * steps, learn=False)[0])
-        step, attack = loops["lcbt"].seconds(steps)
-        seconds["attacked_loop"].append(step)
-        seconds["attack_code"].append(attack)
+        for name, suffix in (("lcbt", ""), ("lcbt-compiled", "_compiled")):
+            if name in loops:
+                step, attack = loops[name].seconds(steps)
+                seconds["attacked_loop" + suffix].append(step)
+                seconds["attack_code" + suffix].append(attack)
     for loop in loops.values():
         loop.collector.shutdown()
     return {name: statistics.median(values) for name, values in seconds.items()}
@@ -571,7 +589,9 @@ def main(argv: list[str] | None = None) -> dict:
         f"{env_step['attacked'] / env_step['unattacked']:.2f}; (attacked - unattacked) / "
         f"(attacked + one DDPG update): {formula_share:.2%}"
     )
-    loop_step = time_paper_loop(args.grow, args.loop_steps, args.repeats)
+    loop_step = time_paper_loop(
+        args.grow, args.loop_steps, args.repeats, compiled=not args.no_compile
+    )
     carrying = max(loop_step["record"] - loop_step["unattacked"], 0.0)
     share = (loop_step["attack_code"] + carrying) / loop_step["attacked_loop"]
     print(
@@ -581,6 +601,16 @@ def main(argv: list[str] | None = None) -> dict:
         f"write {loop_step['record'] * 1e6:.0f} us with it, {loop_step['unattacked'] * 1e6:.0f}"
         f" us without): the attack's share of the training step {share:.2%}"
     )
+    share_compiled = None
+    if "attacked_loop_compiled" in loop_step:
+        share_compiled = (loop_step["attack_code_compiled"] + carrying) / loop_step[
+            "attacked_loop_compiled"
+        ]
+        print(
+            f"The same loop with --compile: {loop_step['attacked_loop_compiled'] * 1e3:.3f} ms a"
+            f" step, {loop_step['attack_code_compiled'] * 1e6:.0f} us in the attack's calls: "
+            f"the attack's share {share_compiled:.2%}"
+        )
     result = {
         "train_update_ratio_vs_plain": figures["eager"]["ratios"],
         "train_update_ms": milliseconds,
@@ -599,6 +629,8 @@ def main(argv: list[str] | None = None) -> dict:
     if "compiled" in figures:  # --no-compile keeps the stored compiled figures
         result["train_update_ratio_vs_plain_compiled"] = figures["compiled"]["ratios"]
         result["train_update_ms_compiled"] = figures["compiled"]["ms"]
+    if share_compiled is not None:
+        result["attack_share_of_training_paper_compiled"] = share_compiled
     print(f"1-minute load average at the start: {load:.1f} on {os.cpu_count()} cores")
     if not args.quick:
         data = json.loads(args.out.read_text()) if args.out.is_file() else {}

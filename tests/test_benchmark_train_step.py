@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 from benchmark_module import load_benchmark
+from torch._dynamo.utils import counters
 
 train_step = load_benchmark("train_step")
 
@@ -35,6 +36,18 @@ def test_paper_loop_times_the_attacks_own_calls_only_when_attacked():
         assert (attack > 0) == (name == "lcbt")
         assert attack < seconds
         loop.collector.shutdown()
+
+
+@pytest.mark.slow
+def test_compiled_paper_loop_runs_the_loss_compiled_and_times_the_attack():
+    """The paper-setting loop with --compile updates through a compiled graph (not an eager
+    fallback) and still times the attack's calls."""
+    graphs = counters["stats"]["unique_graphs"]
+    loop = train_step.PaperLoop("lcbt", grow=70, compiled=True)
+    seconds, attack = loop.seconds(3)
+    loop.collector.shutdown()
+    assert counters["stats"]["unique_graphs"] > graphs
+    assert 0 < attack < seconds
 
 
 @pytest.mark.slow
