@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 
 import pytest
 import torch
 from tiny_run import interrupt_after_saves, tiny
+from torch._dynamo import utils as dynamo_utils
 from torch._dynamo.utils import counters
 from torchrl_lcbt.trainers import ddpg, td3
 from torchrl_lcbt.trainers.builders import (
@@ -71,7 +73,8 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
 ):
     """TD3's two compiled calls match eager ones and compile nothing new after their first round."""
     # The loop over the critics (on the CPU) enters a TensorDict context that moves the version
-    # of pytree's registry at every call: without LossCalls' guard filter every call recompiled.
+    # of pytree's registry at every call: without LossCalls' guard filter every call recompiled,
+    # and without its taking TensorDict out of the registry first, the second call recompiled.
     # The critics' call, then the actor's, in turn, as the loop makes them.
     loss, sample = _agent_and_sample(td3, tmp_path, compile=True)
     assert loss.deactivate_vmap
@@ -79,7 +82,7 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
     compiled = LossCalls(loss, td3.LOSS_CALLS, compiled=True)
     with torch._inductor.config.patch(fallback_random=True):  # the smoothing noise as eager's
         for round_ in range(4):
-            if round_ == 2:
+            if round_ == 1:
                 graphs = counters["stats"]["unique_graphs"]
             for name in td3.LOSS_CALLS:
                 torch.manual_seed(round_)
@@ -88,6 +91,31 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
                 value, _ = getattr(compiled, name)(sample)
                 torch.testing.assert_close(value, expected, rtol=1e-5, atol=1e-6)
         assert counters["stats"]["unique_graphs"] == graphs
+
+
+@pytest.mark.slow
+def test_trainers_compile_td3_guards_do_not_walk_pytrees_registry(tmp_path):
+    """Compiled TD3 calls check their guards without walking pytree's node-type registry key by
+    key: TensorDict's classes leave the registry before the graph runs, not inside it."""
+    loss, sample = _agent_and_sample(td3, tmp_path, compile=True)
+    compiled = LossCalls(loss, td3.LOSS_CALLS, compiled=True)
+    for _ in range(2):  # compiled, then run from the cache
+        for name in td3.LOSS_CALLS:
+            getattr(compiled, name)(sample)
+    walk = dynamo_utils.dict_keys_getitem.__code__  # the guards' lookup of a dict key by index
+    walked = 0
+
+    def count(frame, event, arg):
+        nonlocal walked
+        walked += event == "call" and frame.f_code is walk
+
+    sys.setprofile(count)
+    try:
+        for name in td3.LOSS_CALLS:
+            getattr(compiled, name)(sample)
+    finally:
+        sys.setprofile(None)
+    assert walked == 0
 
 
 @pytest.mark.slow

@@ -597,6 +597,8 @@ class LossCalls:
             call = getattr(loss, name)
             if compiled:
                 call = torch.compile(_own_code(call), options={"guard_filter_fn": keep_guard})
+                if getattr(loss, "deactivate_vmap", False):
+                    call = _outside_pytree(call)
             elif name == "forward":
                 call = loss
             setattr(self, name, call)
@@ -624,6 +626,31 @@ def keep_guard(guards: Sequence) -> list[bool]:
         [True, False]
     """
     return ["SUPPORTED_NODES" not in guard.name for guard in guards]
+
+
+def _outside_pytree(call: Callable) -> Callable:
+    """``call`` run with TensorDict's classes out of pytree's registry, for a compiled loss that
+    loops over its critics (``deactivate_vmap=True``).
+
+    TorchRL's loop over the critics takes them out itself (tensordict's
+    ``_exclude_td_from_pytree``), inside the compiled graph: the graph then guards the order of
+    the registry's keys at the index each class came back to, one Python lookup per key walked
+    (some 150 a call), and the first call's reordering of the registry made the second call
+    recompile. Taken out before the graph runs, the loop's own removal finds nothing to remove;
+    the registry the graph sees is the same at every call. Compiled TD3 updates took 4 % (best
+    block) to 14 % (median block) less CPU time this way (``docs/performance.md``). Without that
+    tensordict context (a private one: a later tensordict may move it), ``call`` as it is.
+    """
+    try:
+        from tensordict.nn.functional_modules import _exclude_td_from_pytree
+    except ImportError:  # pragma: no cover - a tensordict without it
+        return call
+
+    def outside_pytree(tensordict):
+        with _exclude_td_from_pytree():
+            return call(tensordict)
+
+    return outside_pytree
 
 
 def _own_code(method: Callable) -> Callable:
