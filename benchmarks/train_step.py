@@ -28,7 +28,7 @@ Two measurements, each against a baseline run in this same process:
 
 It prints the ratios and writes them into ``docs/performance.json`` (other keys kept)::
 
-    python benchmarks/train_step.py            # about 12 minutes (load 2.8 on 2 cores)
+    python benchmarks/train_step.py            # about 15 minutes (load 2.8 on 2 cores)
     python benchmarks/train_step.py --no-compile   # the eager loops only (keeps the compiled figures)
     python benchmarks/train_step.py --quick    # a few seconds: a smoke run (eager), writes nothing
 """
@@ -634,6 +634,11 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"1-minute load average at the start: {load:.1f} on {os.cpu_count()} cores")
     if not args.quick:
         data = json.loads(args.out.read_text()) if args.out.is_file() else {}
+        if share_compiled is None:  # --no-compile: the stored compiled loop figures stay
+            stored = data.get("paper_loop_cpu_us", {})
+            result["paper_loop_cpu_us"].update(
+                {key: value for key, value in stored.items() if key.endswith("_compiled")}
+            )
         data.update(result)
         args.out.write_text(json.dumps(data, indent=2) + "\n")
         print(f"wrote {args.out}")

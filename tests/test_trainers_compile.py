@@ -99,9 +99,11 @@ def test_trainers_compile_td3_guards_do_not_walk_pytrees_registry(tmp_path):
     key: TensorDict's classes leave the registry before the graph runs, not inside it."""
     loss, sample = _agent_and_sample(td3, tmp_path, compile=True)
     compiled = LossCalls(loss, td3.LOSS_CALLS, compiled=True)
+    graphs = counters["stats"]["unique_graphs"]
     for _ in range(2):  # compiled, then run from the cache
         for name in td3.LOSS_CALLS:
             getattr(compiled, name)(sample)
+    assert counters["stats"]["unique_graphs"] > graphs  # graphs, not an eager fallback
     walk = dynamo_utils.dict_keys_getitem.__code__  # the guards' lookup of a dict key by index
     walked = 0
 

@@ -55,6 +55,7 @@ __all__ = [
     "FixedScale",
     "LerpSoftUpdate",
     "LossCalls",
+    "keep_guard",
     "make_attack",
     "make_base_env",
     "make_collector",
@@ -565,9 +566,11 @@ class LossCalls:
     ``LossCalls(loss, ("value_loss", "actor_loss"), compiled=True)`` has a ``value_loss`` and an
     ``actor_loss`` attribute, each :func:`torch.compile` of a function of its own that calls the
     module's method (one code object each, so that the two compiled graphs do not evict each
-    other); ``"forward"`` is also what calling the object does. With ``compiled=False`` they are
-    the module's own calls, eager: ``forward`` is the module itself (``loss(tensordict)``, with
-    its hooks), the others its bound methods. The module (its parameters, state dict and
+    other), with every guard of its graph but one (:func:`keep_guard`), and for a loss that loops
+    over its critics (``deactivate_vmap``) wrapped to run with TensorDict out of pytree's registry
+    (:func:`_outside_pytree`); ``"forward"`` is also what calling the object does. With
+    ``compiled=False`` they are the module's own calls, eager: ``forward`` is the module itself
+    (``loss(tensordict)``, with its hooks), the others its bound methods. The module (its parameters, state dict and
     checkpoint) is the same either way; only how its calls run differs (``--compile``).
 
     Examples:
@@ -608,24 +611,29 @@ class LossCalls:
 
 
 def keep_guard(guards: Sequence) -> list[bool]:
-    """The ``guard_filter_fn`` of :class:`LossCalls`' compiled calls: every guard but those on the
-    version of pytree's registry of node types (``torch.utils._pytree.SUPPORTED_NODES``).
+    """The ``guard_filter_fn`` of :class:`LossCalls`' compiled calls: every guard but the match of
+    the keys of pytree's registry of node types (``torch.utils._pytree.SUPPORTED_NODES``, which
+    torch checks through the dict's version).
 
     TensorDict's ``_exclude_td_from_pytree``, which TorchRL's loop over a loss's twin critics
-    enters at every call (``deactivate_vmap=True``), pops TensorDict's entries from that registry
-    and puts them back: the registry holds the same types after each call, but its version has
-    moved, so a graph guarding the version recompiled at every call (and torch.compile gave up
-    after 8). The graph does not depend on the version, only on the registered types, which
-    stay the same (registering a new type between two calls is what the guard would have seen).
-    Every other guard is kept.
+    enters at every call (``deactivate_vmap=True``), pops TensorDict's classes from that registry
+    and puts them back: the registry holds the same keys after each call, but its version has
+    moved, so a graph guarding it recompiled at every call (and torch.compile gave up after 8).
+    The other guards on the registry (whether a type is registered, its flatten functions) and
+    every other guard are kept.
 
     Examples:
         >>> from types import SimpleNamespace as Guard
-        >>> keep_guard([Guard(name="L['tensordict']"),
-        ...             Guard(name="G['__import_torch_dot_utils_dot__pytree'].SUPPORTED_NODES")])
-        [True, False]
+        >>> registry = "G['__import_tensordict_dot_nn_dot_functional_modules'].SUPPORTED_NODES"
+        >>> keep_guard([Guard(name="L['tensordict']", guard_type="TYPE_MATCH"),
+        ...             Guard(name=registry, guard_type="DICT_KEYS_MATCH"),
+        ...             Guard(name=registry, guard_type="TYPE_MATCH")])
+        [True, False, True]
     """
-    return ["SUPPORTED_NODES" not in guard.name for guard in guards]
+    return [
+        not (guard.guard_type == "DICT_KEYS_MATCH" and guard.name.endswith(".SUPPORTED_NODES"))
+        for guard in guards
+    ]
 
 
 def _outside_pytree(call: Callable) -> Callable:
@@ -638,8 +646,10 @@ def _outside_pytree(call: Callable) -> Callable:
     (some 150 a call), and the first call's reordering of the registry made the second call
     recompile. Taken out before the graph runs, the loop's own removal finds nothing to remove;
     the registry the graph sees is the same at every call. Compiled TD3 updates took 4 % (best
-    block) to 14 % (median block) less CPU time this way (``docs/performance.md``). Without that
-    tensordict context (a private one: a later tensordict may move it), ``call`` as it is.
+    block) to 17 % (median block) less CPU time this way (``docs/performance.md``). While the call
+    runs, TensorDict is no pytree node anywhere in the process (the loops are single-threaded).
+    Without that tensordict context (a private one: a later tensordict may move it), ``call`` as
+    it is.
     """
     try:
         from tensordict.nn.functional_modules import _exclude_td_from_pytree

@@ -62,7 +62,8 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         # On the CPU a loop over the two critics is faster than torch.vmap over them, eager
         # (1.75x a plain-PyTorch update with vmap, 1.65x without) and compiled (vmap's batched
         # matrix products: 1.56x against 1.20x); the pairs of benchmarks/train_step.py. Compiled,
-        # the loop needs LossCalls' guard filter (builders.keep_guard).
+        # the loop needs LossCalls' guard filter and its TensorDict-out-of-pytree wrapper
+        # (builders.keep_guard, builders._outside_pytree).
         deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)

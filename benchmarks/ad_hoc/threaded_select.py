@@ -1,6 +1,6 @@
 """Would threads in LCBT's select kernel pay at N = 4096? (one-off diagnostic, not used by the attack)
 
-``python benchmarks/ad_hoc/threaded_select.py [--envs 4096] [--batches 30] [--threads 2]``: runs a
+``python benchmarks/ad_hoc/threaded_select.py [--envs 4096] [--batches 20] [--threads 2]``: runs a
 TorchRL ``Collector`` with a random policy on the native batched vehicle5d env attacked by
 ``make_attack("vehicle5d", "lcbt")`` (the compiled engine), keeps the queries of the last batch
 step and the attack's state, then times on that state, interleaved, the select kernel as built
@@ -10,7 +10,9 @@ blocks spread over threads (``prange``), each thread with its own scratch arrays
 with their own stamps. It checks that both give the same nodes, and measures wall and process CPU
 time per call, the caches flushed before each (a 64 MB write: in a collector, the env's step and
 the rest of the batch step run between two selects). Then it forks, and runs the threaded kernel
-in the child (fork safety of the threading layer once its threads have started).
+in the child (fork safety of the threading layer once its threads have started). Last, on the same
+state and queries, what a direct head array would save: the queries' list heads read through the
+hash table (as the kernel reads them) against the same heads from an array of ``H M`` entries.
 
 Run with ``NUMBA_THREADING_LAYER=workqueue|omp|tbb`` to pick the layer (tbb needs ``pip install
 tbb``).
@@ -87,6 +89,36 @@ def select_threaded(steps, cells, nodes, horizon, num_cells, delta, state_term, 
     return distinct
 
 
+@njit(nogil=True)
+def heads_through_table(steps, cells, num_cells, table):
+    """Sum of the queries' list heads, each looked up in the hash table as the kernel does."""
+    total = 0
+    for query in range(steps.shape[0]):
+        pair = steps[query] * num_cells + cells[query]
+        total += kernels.find(table, (pair << 32) | kernels.HEAD)
+    return total
+
+
+@njit(nogil=True)
+def heads_direct(steps, cells, num_cells, heads):
+    """The same sum, read from one head per ``(step, cell)``."""
+    total = 0
+    for query in range(steps.shape[0]):
+        total += heads[steps[query] * num_cells + cells[query]]
+    return total
+
+
+@njit(nogil=True)
+def head_array(table, horizon, num_cells):
+    """The list head of every ``(step, cell)`` (-1 where none), from the hash table's head rows."""
+    heads = np.full(horizon * num_cells, -1, dtype=np.int64)
+    for row in range(table.shape[0]):
+        key = table[row, 0]
+        if key != kernels.EMPTY and (key & kernels.HEAD) == kernels.HEAD:
+            heads[key >> 32] = table[row, 1]
+    return heads
+
+
 def capture(num_envs: int, batches: int):
     """The attack's engine and the (steps, cells) of its last select, after ``batches`` batches."""
     env = TransformedEnv(envs.make_env("vehicle5d", batch_size=[num_envs], seed=0),
@@ -112,7 +144,7 @@ def capture(num_envs: int, batches: int):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", type=int, default=4096)
-    parser.add_argument("--batches", type=int, default=30, help="collected batches of 10 steps")
+    parser.add_argument("--batches", type=int, default=20, help="collected batches of 10 steps")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=200)
     args = parser.parse_args()
@@ -166,6 +198,24 @@ def main() -> None:
             os._exit(2)
     _, status = os.waitpid(pid, 0)
     print(f"threaded kernel in a forked child: exit status {os.waitstatus_to_exitcode(status)}")
+    heads = head_array(table, engine.horizon, engine.num_cells)
+    lookups = {
+        "heads through the hash table": lambda: heads_through_table(
+            steps, cells, engine.num_cells, table
+        ),
+        "heads from a direct array": lambda: heads_direct(steps, cells, engine.num_cells, heads),
+    }
+    assert len({call() for call in lookups.values()}) == 1, "the two ways read other heads"
+    walls = {name: [] for name in lookups}
+    for _ in range(args.repeats):
+        for name, call in lookups.items():
+            flush += 1.0
+            wall = time.perf_counter()
+            call()
+            walls[name].append(time.perf_counter() - wall)
+    print(f"hash table of {table.shape[0]} rows, {heads.shape[0]} (step, cell) pairs:")
+    for name, wall in walls.items():
+        print(f"{name}: median {statistics.median(wall) * 1e6:.0f} us a batch of queries")
 
 
 if __name__ == "__main__":
