@@ -570,8 +570,9 @@ class LossCalls:
     over its critics (``deactivate_vmap``) wrapped to run with TensorDict out of pytree's registry
     (:func:`_outside_pytree`); ``"forward"`` is also what calling the object does. With
     ``compiled=False`` they are the module's own calls, eager: ``forward`` is the module itself
-    (``loss(tensordict)``, with its hooks), the others its bound methods. The module (its parameters, state dict and
-    checkpoint) is the same either way; only how its calls run differs (``--compile``).
+    (``loss(tensordict)``, with its hooks), the others its bound methods. The module (its
+    parameters, state dict and checkpoint) is the same either way; only how its calls run
+    differs (``--compile``).
 
     Examples:
         >>> import torch

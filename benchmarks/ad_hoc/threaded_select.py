@@ -62,25 +62,19 @@ def select_threaded(steps, cells, nodes, horizon, num_cells, delta, state_term, 
             distinct += 1
         owner[query] = index
     walked = np.empty(distinct, dtype=np.int64)
+    pair_steps, pair_cells = steps[first[:distinct]], cells[first[:distinct]]
     base = counters[kernels.STAMP]
     blocks = (distinct + BLOCK - 1) // BLOCK
     warm = np.zeros(blocks)
     for block in prange(blocks):
         thread = numba.get_thread_id()
         start, stop = block * BLOCK, min((block + 1) * BLOCK, distinct)
-        for index in range(start, stop):  # read ahead, as kernels._touch_lists
-            query = first[index]
-            slot = kernels.find(
-                table, ((steps[query] * num_cells + cells[query]) << 32) | kernels.HEAD
-            )
-            while slot >= 0:
-                warm[block] += mean[slot]
-                slot = slots[slot, kernels.NEXT]
+        warm[block] = kernels._touch_lists(pair_steps, pair_cells, start, stop, num_cells, table,
+                                           slots, mean)  # fmt: skip
         for index in range(start, stop):
-            query = first[index]
-            walked[index] = kernels._walk(steps[query], cells[query], root, horizon, num_cells,
-                                          state_term, sizes, tree, meta, table, slots, mean,
-                                          scratch_int[thread], scratch_float[thread],
+            walked[index] = kernels._walk(pair_steps[index], pair_cells[index], root, horizon,
+                                          num_cells, state_term, sizes, tree, meta, table, slots,
+                                          mean, scratch_int[thread], scratch_float[thread],
                                           base + 1 + index)  # fmt: skip
     counters[kernels.STAMP] = base + distinct
     scratch_float[0, kernels.OWN_VALUE, 0] = warm.sum()
