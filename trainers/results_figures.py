@@ -87,7 +87,7 @@ def _group_panels(plt, members: list[dict], img: Path) -> list[Path]:
     by_attack = {a: [r for r in members if r["attack"] == a] for a in ATTACKS}
     by_attack = {a: runs for a, runs in by_attack.items() if runs}
     written = []
-    fig, ax = plt.subplots(figsize=_SIZE)
+    fig, ax = plt.subplots(figsize=(_SIZE[0], _SIZE[1] + 0.5))  # the legend's row below
     for attack, runs in by_attack.items():
         _shaded(ax, runs, "frames", "train/episode_reward", _COLORS[attack], attack)
         evals = _band(runs, "frames", "eval/reward")
@@ -99,7 +99,8 @@ def _group_panels(plt, members: list[dict], img: Path) -> list[Path]:
     ax.plot([], [], "o", c="k", ms=5, label="evaluation (mean)")
     ax.set(title=f"{env} / {algo}: training episode reward", xlabel="steps", ylabel="reward")
     ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
-    ax.legend(loc="lower right", ncol=2)
+    # below the axes: the evaluations may sit anywhere in the panel, and no corner is free
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=4, frameon=False)
     written.append(_save(fig, img / figure_name(env, algo, variant, "reward")))
     plt.close(fig)
     attacked = {a: runs for a, runs in by_attack.items() if a != "none"}
