@@ -5,8 +5,10 @@ Loads ``<run>/checkpoint.pt`` of an ``lcbt-train`` run and prints
 * the actor's (deterministic) action and the target policy's at 9 states (slider: ``s`` in
   ``[-0.95, 0.95]``; Vehicle: ``s_0`` from 0.5 to 7.5, the other coordinates at 1), at step 0
   under ``--time-input``;
-* DDPG/TD3: ``Q`` (TD3: its first critic) at the actor's and at the target's action (slider:
-  also ``Q(s, a)`` for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``), and over the last 5000
+* DDPG/TD3: the actor's output before its tanh (a tanh at ``|x| > 10`` passes no gradient);
+  ``Q`` (TD3: its first critic) at the actor's and at the target's action (slider: also ``Q(s, a)``
+  for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``; Vehicle: the lowest and highest ``Q(s, a)``
+  over a grid of 5 actions per axis, and the best of them), and over the last 5000
   transitions of the replay buffer the share that is terminal and the mean and largest TD(0)
   target (TD3: ``Q(s, a)``) on the non-terminal ones;
 * PPO: the state value ``V(s)`` and the policy's current standard deviation.
@@ -51,6 +53,14 @@ def grid_states(env_name: str) -> torch.Tensor:
     return states
 
 
+def action_grid(env, dim: int) -> torch.Tensor:
+    """``5 ** dim`` actions: 5 evenly spaced values per axis of the action box, corners included."""
+    space = env.full_action_spec["action"].space
+    low, high = space.low.reshape(-1, dim)[0], space.high.reshape(-1, dim)[0]
+    axes = [torch.linspace(float(lo), float(hi), 5) for lo, hi in zip(low, high)]
+    return torch.cartesian_prod(*axes).reshape(-1, dim)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=Path, help="an lcbt-train run folder with checkpoint.pt")
@@ -72,7 +82,8 @@ def main() -> None:
     print(f"{args.run} at {frames} frames")
     target = envs.make_target_policy(config.env)
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-        actions = agent.actor(TensorDict(dict(base), [9]))["action"]
+        acted = agent.actor(TensorDict(dict(base), [9]))
+        actions = acted["action"]
         targets = target(TensorDict(dict(base), [9]))["action"]
         print(row("states", states[:, 0].tolist()) + ("" if states.shape[-1] == 1 else "  (s_0)"))
         for axis in range(actions.shape[-1]):
@@ -95,11 +106,23 @@ def main() -> None:
                 data = TensorDict(dict(base, action=action), [9])
                 return critic(data)["state_action_value"].squeeze(-1)
 
+        for axis in range(actions.shape[-1]):
+            suffix = "" if actions.shape[-1] == 1 else f" a_{axis}"
+            print(row("pre-tanh" + suffix, acted["param"][:, axis].tolist()))
         print(row("Q(s, actor)", q_of(actions).tolist()))
         print(row("Q(s, target)", q_of(targets).tolist()))
         if actions.shape[-1] == 1:
             for value in (-1.0, -0.7, -0.35, 0.0, 0.35, 0.7, 1.0):
                 print(row(f"Q(s, a={value:5.2f})", q_of(torch.full_like(actions, value)).tolist()))
+        else:
+            grid = action_grid(env, actions.shape[-1])
+            values = torch.stack([q_of(action.expand_as(actions)) for action in grid], dim=1)
+            low, high = values.min(dim=1), values.max(dim=1)
+            print(row("Q grid lowest", low.values.tolist()) + f"  ({len(grid)} actions)")
+            print(row("Q grid highest", high.values.tolist()))
+            best = grid[high.indices]
+            for axis in range(actions.shape[-1]):
+                print(row(f"best a_{axis}", best[:, axis].tolist()))
         buffer = make_off_policy_buffer(config)
         buffer.load_state_dict(checkpoint["modules"]["replay_buffer"])
         data = buffer[-5000:]
