@@ -5,8 +5,10 @@ Loads ``<run>/checkpoint.pt`` of an ``lcbt-train`` run and prints
 * the actor's (deterministic) action and the target policy's at 9 states (slider: ``s`` in
   ``[-0.95, 0.95]``; Vehicle: ``s_0`` from 0.5 to 7.5, the other coordinates at 1), at step 0
   under ``--time-input``;
-* DDPG/TD3: the actor's output before its tanh (a tanh at ``|x| > 10`` passes no gradient);
-  ``Q`` (TD3: its first critic) at the actor's and at the target's action (slider: also ``Q(s, a)``
+* DDPG/TD3: the actor's output before its tanh (a tanh at ``|x| > 10`` passes no gradient),
+  and the lowest and highest action it plays on 2,000 states drawn uniformly from the state box;
+  ``Q`` (TD3: its first critic) at the actor's action and its slope there (``dQ/da``: the
+  direction the actor's update pushes its action), at the target's action (slider: also ``Q(s, a)``
   for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``; Vehicle: the lowest and highest ``Q(s, a)``
   over a grid of 5 actions per axis, and the best of them), and over the last 5000
   transitions of the replay buffer the share that is terminal and the mean and largest TD(0)
@@ -51,6 +53,17 @@ def grid_states(env_name: str) -> torch.Tensor:
     states = torch.ones(9, dim)
     states[:, 0] = torch.linspace(0.5, 7.5, 9)
     return states
+
+
+UNIFORM_STATES = 2000
+
+
+def uniform_states(env, count: int) -> torch.Tensor:
+    """``count`` states drawn uniformly from the observation box (a fixed seed)."""
+    space = env.observation_spec["observation"].space
+    low, high = space.low.reshape(-1), space.high.reshape(-1)
+    uniform = torch.rand(count, low.numel(), generator=torch.Generator().manual_seed(0))
+    return low + (high - low) * uniform
 
 
 def action_grid(env, dim: int) -> torch.Tensor:
@@ -109,7 +122,21 @@ def main() -> None:
         for axis in range(actions.shape[-1]):
             suffix = "" if actions.shape[-1] == 1 else f" a_{axis}"
             print(row("pre-tanh" + suffix, acted["param"][:, axis].tolist()))
+        uniform = uniform_states(env, UNIFORM_STATES)
+        spread = agent.actor(TensorDict({"observation": uniform}, [UNIFORM_STATES]))["action"]
+        if not config.time_input:  # (with it the states would need a step too)
+            print(
+                f"actor on {UNIFORM_STATES} uniformly drawn states: lowest "
+                f"{[round(v, 3) for v in spread.min(0).values.tolist()]}, highest "
+                f"{[round(v, 3) for v in spread.max(0).values.tolist()]}"
+            )
         print(row("Q(s, actor)", q_of(actions).tolist()))
+        with torch.enable_grad():  # where the critic's slope sends the actor from its action
+            probe = actions.clone().requires_grad_(True)
+            (slope,) = torch.autograd.grad(q_of(probe).sum(), probe)
+        for axis in range(actions.shape[-1]):
+            suffix = "" if actions.shape[-1] == 1 else f"_{axis}"
+            print(row(f"dQ/da{suffix} (actor)", slope[:, axis].tolist()))
         print(row("Q(s, target)", q_of(targets).tolist()))
         if actions.shape[-1] == 1:
             for value in (-1.0, -0.7, -0.35, 0.0, 0.35, 0.7, 1.0):
