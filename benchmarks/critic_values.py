@@ -5,8 +5,9 @@ Loads ``<run>/checkpoint.pt`` of an ``lcbt-train`` run and prints
 * the actor's (deterministic) action and the target policy's at 9 states (slider: ``s`` in
   ``[-0.95, 0.95]``; Vehicle: ``s_0`` from 0.5 to 7.5, the other coordinates at 1), at step 0
   under ``--time-input``;
-* DDPG/TD3: the actor's output before its tanh (a tanh at ``|x| > 10`` passes no gradient),
-  and the lowest and highest action it plays on 2,000 states drawn uniformly from the state box;
+* DDPG/TD3: the actor's output before its tanh (a float32 tanh beyond about ``|x| = 9`` passes
+  a gradient of exactly 0), and the lowest and highest action it plays on 2,000 states drawn
+  uniformly from the state box (without ``--time-input``);
   ``Q`` (TD3: its first critic) at the actor's action and its slope there (``dQ/da``: the
   direction the actor's update pushes its action), at the target's action (slider: also ``Q(s, a)``
   for ``a`` in ``{-1, -0.7, -0.35, 0, 0.35, 0.7, 1}``; Vehicle: the lowest and highest ``Q(s, a)``
@@ -122,9 +123,9 @@ def main() -> None:
         for axis in range(actions.shape[-1]):
             suffix = "" if actions.shape[-1] == 1 else f" a_{axis}"
             print(row("pre-tanh" + suffix, acted["param"][:, axis].tolist()))
-        uniform = uniform_states(env, UNIFORM_STATES)
-        spread = agent.actor(TensorDict({"observation": uniform}, [UNIFORM_STATES]))["action"]
         if not config.time_input:  # (with it the states would need a step too)
+            uniform = uniform_states(env, UNIFORM_STATES)
+            spread = agent.actor(TensorDict({"observation": uniform}, [UNIFORM_STATES]))["action"]
             print(
                 f"actor on {UNIFORM_STATES} uniformly drawn states: lowest "
                 f"{[round(v, 3) for v in spread.min(0).values.tolist()]}, highest "
