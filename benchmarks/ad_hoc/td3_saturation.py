@@ -17,7 +17,9 @@ evaluation) can be looked at again (docs/results/discussion.md, "At the paper's 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -31,7 +33,11 @@ from torchrl_lcbt.trainers.builders import (
     replay_batch,
 )
 from torchrl_lcbt.trainers.config import Config, resolve
+from torchrl_lcbt.trainers.monitor import make_schedule
 from torchrl_lcbt.trainers.process import mark_absent_modules
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: critic_values
+from critic_values import uniform_states  # noqa: E402
 
 PROBE_EVERY = 2500
 PROBE_STATES = 500
@@ -66,18 +72,12 @@ def main() -> None:
     optimizers = td3.make_optimizer(config, loss)
     target_updater = LerpSoftUpdate(loss, tau=config.tau)
     calls = LossCalls(loss, td3.LOSS_CALLS, compiled=False)
-    noise = agent.exploration[0]
-    space = env.observation_spec["observation"].space
-    low, high = space.low.reshape(-1), space.high.reshape(-1)
-    uniform = torch.rand(PROBE_STATES, low.numel(), generator=torch.Generator().manual_seed(0))
-    states = TensorDict({"observation": low + (high - low) * uniform}, [PROBE_STATES])
+    schedule = make_schedule(config, agent)  # the run's monitor's staircase on the noise
+    states = TensorDict({"observation": uniform_states(env, PROBE_STATES)}, [PROBE_STATES])
     attacked_before, start = 0, time.time()
     for step, batch in enumerate(collector, start=1):
         buffer.extend(replay_batch(batch, loss))
-        # the authors' staircase, as the run's monitor sets it (StepDecay)
-        decays = step // config.expl_noise_decay_every
-        sigma = max(config.expl_noise - config.expl_noise_decay * decays, config.expl_noise_min)
-        noise.sigma.fill_(sigma)
+        sigma = schedule(step)
         if step > config.init_random_frames:
             td3.update(config, calls, optimizers, target_updater, buffer.sample())
         if step % PROBE_EVERY == 0:
