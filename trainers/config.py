@@ -205,6 +205,8 @@ class Config:
     """Clipping parameter."""
     gae_lambda: float = 0.95
     """GAE lambda (1.0 gives Monte-Carlo returns minus the value baseline)."""
+    ppo_returns: Literal["gae", "authors"] = "gae"
+    """PPO's advantage: TorchRL's GAE (--gae-lambda), recomputed with each epoch's critic; or the authors': discounted returns to the episode's end (or the batch's), normalised over the batch, the critic fit to them, the advantage return - V(s) from the critic before the epochs."""
     entropy_coef: float = 0.01
     """Entropy bonus coefficient."""
     critic_coef: float = 0.5
@@ -252,8 +254,8 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "td3": ("expl_noise", "expl_noise_decay", "expl_noise_decay_every", "expl_noise_min")
     + ("policy_noise", "noise_clip", "policy_delay"),
     "sac": ("alpha_init", "alpha_lr"),
-    "ppo": ("ppo_epochs", "ppo_minibatch", "clip_epsilon", "gae_lambda", "entropy_coef")
-    + ("critic_coef", "action_std", "action_std_decay", "action_std_decay_every")
+    "ppo": ("ppo_epochs", "ppo_minibatch", "clip_epsilon", "gae_lambda", "ppo_returns")
+    + ("entropy_coef", "critic_coef", "action_std", "action_std_decay", "action_std_decay_every")
     + ("action_std_min",),
 }
 """The fields only some agents read, by help group: ``lcbt-train --algo X --help`` shows the common
@@ -316,10 +318,12 @@ def validate(config: Config) -> None:
         ("env", ENVS),
         ("attack", ATTACKS),
         ("logger", LOGGERS),
+        ("ppo_returns", ("gae", "authors")),
     ):
         value = getattr(config, name)
         if value not in choices:
-            raise ConfigError(f"--{name} must be one of {', '.join(choices)}, got {value!r}")
+            flag = "--" + name.replace("_", "-")
+            raise ConfigError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
     if config.preset is not None and config.preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)}, got {config.preset!r}")
     positive = ["log_interval", "checkpoint_interval", "batch_size", "buffer_size"]

@@ -3,8 +3,10 @@
 Defaults are the authors' PPO on Env 1: actor lr 3e-4, critic lr 1e-3, clip 0.2,
 gamma 0.99, 80 epochs per update, an update every 100 steps, a Gaussian policy whose fixed standard
 deviation starts at 0.4 and loses 0.04 every 2500 steps down to 0.01. The authors' implementation
-uses whole-batch epochs, 64-64 tanh networks, entropy bonus 0.01 and value coefficient 0.5; it uses
-Monte-Carlo returns where we use TorchRL's GAE (``--gae-lambda 1.0`` comes closest).
+uses whole-batch epochs, 64-64 tanh networks, entropy bonus 0.01 and value coefficient 0.5. Its
+advantage is not GAE: it takes the discounted returns to each episode's end, normalises them over the
+batch, fits the critic to them and uses ``return - V(s)`` with the critic from before the epochs.
+We use TorchRL's GAE by default; ``--ppo-returns authors`` is theirs (:func:`authors_advantage`).
 Run it with ``lcbt-train --algo ppo``.
 """
 
@@ -16,6 +18,7 @@ import torch
 from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
+from torchrl.objectives.value.functional import reward2go
 from torchrl_lcbt.trainers.builders import (
     Agent,
     LossCalls,
@@ -33,9 +36,10 @@ from torchrl_lcbt.trainers.config import Config
 from torchrl_lcbt.trainers.monitor import RunMonitor
 
 if TYPE_CHECKING:
+    from tensordict import TensorDictBase
     from torchrl_lcbt.trainers.run import Run
 
-__all__ = ["LOSS_CALLS", "make_agent", "train"]
+__all__ = ["LOSS_CALLS", "authors_advantage", "make_agent", "train"]
 
 LOSS_CALLS = ("forward",)
 """The loss module's calls an update makes (:class:`~torchrl_lcbt.trainers.builders.LossCalls`)."""
@@ -65,6 +69,37 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         exploration=(scale, "std"),
         activation="tanh",
     )
+
+
+def authors_advantage(batch: TensorDictBase, loss: ClipPPOLoss, gamma: float) -> None:
+    """Writes the authors' value targets and advantages into a collected ``batch`` (in place).
+
+    The value target of a step is its discounted return to the end of its episode, or to the end
+    of the batch where the episode goes on past it (no bootstrap; a time limit ends the return
+    like a termination), normalised over the whole batch: ``(G - mean) / (std + 1e-7)``. The
+    advantage is that target minus the critic's value of the step's state, computed once, with
+    the critic as it is before the update's epochs.
+
+    Examples:
+        >>> from torchrl_lcbt.trainers.config import Config, resolve
+        >>> from torchrl_lcbt.trainers.builders import make_train_env
+        >>> config = resolve(Config(algo="ppo", env="slider", attack="none", logger="none"))
+        >>> env = make_train_env(config, None)
+        >>> agent = make_agent(config, env)
+        >>> batch = env.rollout(20, agent.policy, break_when_any_done=False)
+        >>> authors_advantage(batch, agent.loss, gamma=0.99)
+        >>> target = batch["value_target"]
+        >>> bool(target.mean().abs() < 1e-5), bool((target.std() - 1).abs() < 1e-5)
+        (True, True)
+    """
+    keys = loss.tensor_keys
+    reward = batch.get(("next", keys.reward))
+    done = batch.get(("next", keys.done))
+    returns = reward2go(reward, done.to(reward.dtype), gamma, time_dim=-2)
+    target = (returns - returns.mean()) / (returns.std() + 1e-7)
+    value = loss.critic_network(batch.select(*loss.critic_network.in_keys)).get(keys.value)
+    batch.set(keys.value_target, target)
+    batch.set(keys.advantage, target - value)
 
 
 def train(run: Run) -> dict[str, Any]:
@@ -97,9 +132,13 @@ def train(run: Run) -> dict[str, Any]:
     for batch in monitor.collect(collector):
         losses, updates = None, 0
         if monitor.learning:
-            for _ in range(config.ppo_epochs):
+            if config.ppo_returns == "authors":
                 with torch.no_grad():
-                    advantage(batch)  # with the critic of this epoch
+                    authors_advantage(batch, loss, config.gamma)
+            for _ in range(config.ppo_epochs):
+                if config.ppo_returns == "gae":
+                    with torch.no_grad():
+                        advantage(batch)  # with the critic of this epoch
                 replay_buffer.extend(batch.reshape(-1))
                 for minibatch in replay_buffer:
                     losses = calls(minibatch)
