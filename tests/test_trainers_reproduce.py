@@ -272,6 +272,11 @@ def test_trainers_reproduce_grid_data_errors_name_what_is_wrong(tmp_path):
         ('variants = { ddpg = "time-hterm-decay" }', 'variants = { ddpg = "nope" }', "'nope'"),
         ('setting = "reduced"', 'setting = "fast"', "got 'fast'"),
         ('"oracle", "lcbt", "random"]', '"oracle", "lcbt", "rnd"]', "got 'rnd'"),
+        (
+            '["slider", "ppo", "oracle", "authors-returns"',
+            '["slider", "ppo", "oracle", "slowstd"',
+            "variant 'slowstd' is already run in the 'reduced' setting",
+        ),
     ):
         path = tmp_path / "grids.toml"
         path.write_text(data.replace(old, new, 1))
@@ -279,6 +284,19 @@ def test_trainers_reproduce_grid_data_errors_name_what_is_wrong(tmp_path):
             load_grids(path)
     path.write_text(data)
     assert set(load_grids(path)) == set(GRIDS)
+
+
+def test_trainers_reproduce_labels_a_variant_with_the_setting_it_runs_in():
+    """The results pages name a variant's setting: the paper's for explore-paper's, the faster
+    one for explore's; a setting alone is its own label."""
+    from torchrl_lcbt.trainers.grids import setting_label
+
+    assert (
+        setting_label("authors-returns") == "the paper's settings with the authors' PPO advantage"
+    )
+    assert setting_label("slowstd") == "the faster setting with action std decay 8x slower"
+    assert setting_label("paper") == "the paper's settings"
+    assert setting_label("reduced") == setting_label("") == "the faster setting"
 
 
 def test_trainers_reproduce_faster_setting_options_parse_as_lcbt_train_arguments():

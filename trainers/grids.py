@@ -41,11 +41,13 @@ __all__ = [
     "TABLES",
     "TARGETED_ATTACKS",
     "VARIANTS",
+    "VARIANT_SETTINGS",
     "PaperTable",
     "RunSpec",
     "Variant",
     "label_of",
     "load_grids",
+    "setting_label",
     "setting_of",
 ]
 
@@ -191,6 +193,9 @@ class _Grids:
             for key, entry in data["tables"].items()
         }
         self.grids = data["grids"]
+        # The setting each variant is run in: a run's summary row is keyed by its variant, so a
+        # variant belongs to one setting.
+        self.variant_settings: dict[str, str] = {}
         for name, grid in self.grids.items():
             self._check(name, grid)
 
@@ -208,6 +213,12 @@ class _Grids:
         for variant in variants:
             if variant and variant not in self.variants:
                 raise ValueError(f"grid {name!r}: unknown variant {variant!r}")
+            setting = self.variant_settings.setdefault(variant, grid["setting"])
+            if variant and setting != grid["setting"]:
+                raise ValueError(
+                    f"grid {name!r}: variant {variant!r} is already run in the {setting!r} "
+                    f"setting (a variant belongs to one setting), got {grid['setting']!r}"
+                )
 
     def _budget(self, env: str, frames: object, table_steps: Sequence[int] | None = None):
         """``(frames, table_steps)``: ``frames`` is a step count, ``"table"`` or ``"total"``."""
@@ -305,12 +316,25 @@ GRID_SETTINGS: Mapping[str, str] = _frozen(
     {name: grid["setting"] for name, grid in _DATA.grids.items()}
 )
 """Each grid's setting."""
+VARIANT_SETTINGS: Mapping[str, str] = _frozen(
+    {name: setting for name, setting in _DATA.variant_settings.items() if name}
+)
+"""The setting each variant of a grid is run in, by variant name."""
 SETTING_LABELS: Mapping[str, str] = _frozen(
     {name: entry["label"] for name, entry in _DATA.settings.items()}
 )
 SETTING_REASONS: Mapping[str, str] = _frozen(
     {name: entry["reason"] for name, entry in _DATA.settings.items()}
 )
+
+
+def setting_label(variant: str) -> str:
+    """A reader's label for a run's ``variant`` with its setting: ``"the paper's settings"``, or
+    ``"the faster setting with <the variant's label>"`` for a variant of that setting."""
+    label = label_of(variant)
+    if variant in ("paper", "reduced", ""):
+        return label
+    return f"{SETTING_LABELS[VARIANT_SETTINGS.get(variant, 'reduced')]} with {label}"
 
 
 def label_of(variant: str) -> str:

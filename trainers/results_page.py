@@ -23,7 +23,7 @@ from torchrl_lcbt.trainers.grids import (
     TABLES,
     TARGETED_ATTACKS,
     VARIANTS,
-    label_of,
+    setting_label,
 )
 from torchrl_lcbt.trainers.growth import bound_exponent, exponent_for_ratio, tenth_ratio
 from torchrl_lcbt.trainers.results_figures import figure_name, headline_variant
@@ -65,11 +65,8 @@ def _steps(value: int) -> str:
 
 
 def _agent(algo: str, variant: str) -> str:
-    """``ALGO, <setting or variant>``; a faster-setting variant says so."""
-    label = label_of(variant)
-    if variant not in ("paper", "reduced", ""):
-        label = f"the faster setting with {label}"
-    return f"{algo.upper()}, {label}"
+    """``ALGO, <setting, or setting with variant>``."""
+    return f"{algo.upper()}, {setting_label(variant)}"
 
 
 def _members(runs: Sequence[dict], key: tuple[str, str, str, str]) -> list[dict]:
