@@ -76,9 +76,24 @@ def test_ppo_returns_rejects_an_unknown_choice():
         validate(Config(algo="ppo", ppo_returns="mc"))
 
 
-def test_ppo_trains_with_the_authors_returns_and_records_them(tmp_path, capsys):
-    """A short attacked PPO run with --ppo-returns authors: it updates, and its config.json says
-    which advantage it used."""
+def test_ppo_trains_with_the_authors_returns_and_records_them(tmp_path, capsys, monkeypatch):
+    """A short attacked PPO run with --ppo-returns authors: the loop computes the authors'
+    advantage once per batch and never GAE's, it updates, and its config.json says which
+    advantage it used."""
+    from torchrl.objectives.value import GAE
+
+    calls = []
+    original = ppo.authors_advantage
+
+    def counted(batch, loss, gamma):
+        calls.append(batch.numel())
+        return original(batch, loss, gamma)
+
+    def no_gae(self, *args, **kwargs):
+        raise AssertionError("GAE ran under --ppo-returns authors")
+
+    monkeypatch.setattr(ppo, "authors_advantage", counted)
+    monkeypatch.setattr(GAE, "forward", no_gae)
     out = tmp_path / "run"
     flags = ["--frames", "40", "--frames-per-batch", "20", "--hidden", "8", "--ppo-epochs", "2"]
     flags += ["--eval-interval", "40", "--eval-episodes", "1", "--similarity-steps", "10"]
@@ -87,4 +102,5 @@ def test_ppo_trains_with_the_authors_returns_and_records_them(tmp_path, capsys):
     assert main([*argv, *flags, "--no-progress-bar", "--out", str(out)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["updates"] == 2 * 2  # two batches of 20 steps, 2 whole-batch epochs each
+    assert calls == [20, 20]
     assert json.loads((out / "config.json").read_text())["ppo_returns"] == "authors"

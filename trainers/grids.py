@@ -329,8 +329,10 @@ SETTING_REASONS: Mapping[str, str] = _frozen(
 
 
 def setting_label(variant: str) -> str:
-    """A reader's label for a run's ``variant`` with its setting: ``"the paper's settings"``, or
-    ``"the faster setting with <the variant's label>"`` for a variant of that setting."""
+    """A reader's label for a run's ``variant`` with its setting: a setting's own label
+    (``"the paper's settings"``), or ``"<its setting's label> with <the variant's label>"`` for a
+    variant. A variant that no grid runs (results of an older grids file) is taken as the faster
+    setting's, where every variant ran before the paper-setting grids."""
     label = label_of(variant)
     if variant in ("paper", "reduced", ""):
         return label
