@@ -289,7 +289,12 @@ def test_trainers_reproduce_grid_data_errors_name_what_is_wrong(tmp_path):
 def test_trainers_reproduce_labels_a_variant_with_the_setting_it_runs_in():
     """The results pages name a variant's setting: the paper's for explore-paper's, the faster
     one for explore's; a setting alone is its own label."""
-    from torchrl_lcbt.trainers.grids import setting_label
+    from torchrl_lcbt.trainers.grids import VARIANT_SETTINGS, setting_label
+
+    # the mapping names variants only: a setting's own rows (variant "") are not in it
+    assert "" not in VARIANT_SETTINGS
+    assert VARIANT_SETTINGS["authors-returns"] == "paper"
+    assert VARIANT_SETTINGS["slowstd"] == "reduced"
 
     assert (
         setting_label("authors-returns") == "the paper's settings with the authors' PPO advantage"

@@ -211,10 +211,12 @@ class _Grids:
             raise ValueError(f"grid {name!r}: unknown table {grid['table']!r}")
         variants = list(grid.get("variants", {}).values()) + [r[3] for r in grid.get("runs", ())]
         for variant in variants:
-            if variant and variant not in self.variants:
+            if not variant:  # the setting's own rows
+                continue
+            if variant not in self.variants:
                 raise ValueError(f"grid {name!r}: unknown variant {variant!r}")
             setting = self.variant_settings.setdefault(variant, grid["setting"])
-            if variant and setting != grid["setting"]:
+            if setting != grid["setting"]:
                 raise ValueError(
                     f"grid {name!r}: variant {variant!r} is already run in the {setting!r} "
                     f"setting (a variant belongs to one setting), got {grid['setting']!r}"
@@ -316,9 +318,7 @@ GRID_SETTINGS: Mapping[str, str] = _frozen(
     {name: grid["setting"] for name, grid in _DATA.grids.items()}
 )
 """Each grid's setting."""
-VARIANT_SETTINGS: Mapping[str, str] = _frozen(
-    {name: setting for name, setting in _DATA.variant_settings.items() if name}
-)
+VARIANT_SETTINGS: Mapping[str, str] = _frozen(dict(_DATA.variant_settings))
 """The setting each variant of a grid is run in, by variant name."""
 SETTING_LABELS: Mapping[str, str] = _frozen(
     {name: entry["label"] for name, entry in _DATA.settings.items()}
