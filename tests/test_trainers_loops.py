@@ -92,6 +92,10 @@ def test_trainers_config_records_the_attack_settings_it_uses():
     none = resolve(Config(env="slider", attack="none"))
     assert (none.radius, none.norm, none.rho, none.warmup_episodes) == (0.0625, "2", None, None)
     assert resolve(Config(attack="lcbt", rho=0.3)).rho == 0.3
+    for baseline in ("random", "constant", "oracle"):  # the target set and the warm-up only
+        config = resolve(Config(env="vehicle2d", algo="td3", attack=baseline))
+        assert (config.radius, config.warmup_episodes, config.norm) == (0.31, 0, "2")
+        assert (config.rho, config.nu1, config.cells_per_dim, config.counts) == (None,) * 4
 
 
 def test_trainers_frames_rounded_up_to_whole_batches_is_announced(tmp_path):

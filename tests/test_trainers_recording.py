@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 
@@ -117,6 +118,21 @@ def test_trainers_config_diff_ignores_runtime_fields():
     saved = resolve(Config(seed=1))
     assert config_diff(saved, resolve(Config(seed=1, progress_bar=False, out="x"))) == []
     assert config_diff(saved, resolve(Config(seed=2))) == ["seed: 1 -> 2"]
+
+
+def test_trainers_config_diff_ignores_attack_settings_the_attack_does_not_read():
+    """A random run's folder that recorded LCBT's settings (before they were left null) resumes;
+    a changed setting that the attack reads is a difference."""
+    old_random = dataclasses.replace(resolve(Config(attack="random")), rho=0.5, counts="cell")
+    assert config_diff(old_random, resolve(Config(attack="random"))) == []
+    assert config_diff(old_random, resolve(Config(attack="random", radius=0.1))) == [
+        "radius: 0.0625 -> 0.1"
+    ]
+    lcbt = resolve(Config(attack="lcbt"))
+    assert config_diff(lcbt, resolve(Config(attack="lcbt", rho=0.3))) == [
+        f"rho: {lcbt.rho!r} -> 0.3"
+    ]
+    assert "attack: 'lcbt' -> 'random'" in config_diff(lcbt, resolve(Config(attack="random")))
 
 
 @pytest.mark.parametrize(

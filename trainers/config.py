@@ -3,7 +3,7 @@
 One flat dataclass, CleanRL style: each field's docstring is its ``--help`` line (the CLI groups the
 fields by :data:`GROUPS`). Fields whose good value depends on the environment, the algorithm or the
 ``--preset`` default to ``None`` and are filled in by :func:`resolve` from the authors' published
-settings and the paper's table of settings (docs/algorithm.md, "The paper's settings"), the attack's
+settings and the paper's table of settings (docs/envs/index.md, "The paper's settings"), the attack's
 included: a resolved configuration holds every value a run uses. :func:`resolve` is the only place
 that knows those numbers.
 """
@@ -36,6 +36,7 @@ __all__ = [
     "rounded_frames",
     "save_config",
     "target_norm",
+    "used_attack_fields",
     "validate",
 ]
 
@@ -138,7 +139,7 @@ class Config:
     frames_per_batch: int | None = None
     """Steps collected between two rounds of updates, over all envs (default: 100; --preset paper: 1 for DDPG, TD3, SAC)."""
     init_random_frames: int | None = None
-    """Uniformly random steps before learning starts (default: DDPG 10000, TD3 2000 or 500 on vehicle5d, SAC 1000, PPO 0)."""
+    """Uniformly random steps before learning starts (default: DDPG 10000; TD3 2000, 500 on vehicle5d, 1000 on the pendulums, 10000 on halfcheetah; SAC 1000; PPO 0)."""
 
     # --- networks and optimisation ------------------------------------------------------------------
     hidden: tuple[int, ...] | None = None
@@ -413,7 +414,7 @@ def resolve(config: Config) -> Config:
     frames_per_batch = _default(config.frames_per_batch, preset["frames_per_batch"])
     from torchrl_lcbt.envs.settings import get_settings
 
-    # default: the env's total steps (the paper's, docs/algorithm.md; its own beyond the paper)
+    # default: the env's total steps (the paper's, docs/envs/index.md; its own beyond the paper)
     frames = config.frames if config.frames is not None else get_settings(env).total_steps
     if config.init_random_frames is not None:
         random_frames = config.init_random_frames
@@ -449,14 +450,33 @@ def _default(value, fallback):
     return fallback if value is None else value
 
 
-_ORACLE_FIELDS = ("radius", "warmup_episodes", "norm")
+_BASELINE_FIELDS = ("radius", "warmup_episodes", "norm")
+_USED_ATTACK_FIELDS = {
+    "none": ("radius", "norm"),
+    "oracle": _BASELINE_FIELDS,
+    "random": _BASELINE_FIELDS,
+    "constant": _BASELINE_FIELDS,
+    "lcbt": ATTACK_FIELDS,
+}
+
+
+def used_attack_fields(attack: str) -> tuple[str, ...]:
+    """The :data:`ATTACK_FIELDS` a run under ``attack`` reads: the target set's (``radius``,
+    ``norm``) for every run, ``warmup_episodes`` for every attack, all of them for LCBT.
+
+    Examples:
+        >>> used_attack_fields("random")
+        ('radius', 'warmup_episodes', 'norm')
+    """
+    return _USED_ATTACK_FIELDS[attack]
 
 
 def attack_settings(config: Config) -> dict[str, float | int | str | None]:
     """The attack fields of ``config`` with the env's paper settings where the run uses them.
 
     Every run uses ``radius`` and ``norm`` (the similarity's target set); an attack also uses
-    ``warmup_episodes``; LCBT uses every field. Fields a run does not use stay as given.
+    ``warmup_episodes``; LCBT uses every field (:func:`used_attack_fields`). Fields a run does
+    not use stay as given (``None`` unless set).
     """
     from torchrl_lcbt.envs.settings import get_settings
 
@@ -475,7 +495,7 @@ def attack_settings(config: Config) -> dict[str, float | int | str | None]:
         "confidence_width": 1.0,
         "step_bucket": 1,
     }
-    used = {"none": ("radius", "norm"), "oracle": _ORACLE_FIELDS}.get(config.attack, ATTACK_FIELDS)
+    used = used_attack_fields(config.attack)
     return {name: _default(getattr(config, name), defaults[name]) for name in used}
 
 
@@ -494,12 +514,16 @@ def target_norm(config: Config) -> int | str:
 
 
 def config_diff(saved: Config, given: Config) -> list[str]:
-    """``"name: saved -> given"`` for every field (runtime fields excepted) that differs."""
+    """``"name: saved -> given"`` for every field that differs, but the runtime fields and the
+    attack fields that neither run's attack reads (a random run's folder from before
+    :func:`used_attack_fields` holds LCBT's settings, which it never used)."""
     saved_dict, given_dict = _jsonable(saved), _jsonable(given)
+    read = set(used_attack_fields(saved.attack)) | set(used_attack_fields(given.attack))
+    ignored = set(RUNTIME_FIELDS) | (set(ATTACK_FIELDS) - read)
     return [
         f"{name}: {saved_dict[name]!r} -> {given_dict[name]!r}"
         for name in saved_dict
-        if name not in RUNTIME_FIELDS and saved_dict[name] != given_dict.get(name)
+        if name not in ignored and saved_dict[name] != given_dict.get(name)
     ]
 
 
