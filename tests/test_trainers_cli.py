@@ -194,6 +194,10 @@ def test_trainers_cli_help_shows_only_the_agents_options(capsys):
     assert "--env" in text and "--preset" in text and "--wandb-group" in text
     assert "(default: None)" not in text
     assert all(line.count("(default") <= 1 for line in text.splitlines())
+    flat = " ".join(text.split())  # argparse wraps the help lines
+    # numeric defaults equal to False or True (0, 1, 0.0, 1.0) are shown like any other
+    assert "share cores (0: torch's choice). (default: 1)" in flat  # --num-threads
+    assert "similarity environments. (default: 0)" in flat  # --seed
     assert main(["--algo", "ppo", "-h"]) == 0
     text = capsys.readouterr().out
     assert "--clip-epsilon" in text and "--expl-noise" not in text and "--utd-ratio" not in text

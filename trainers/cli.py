@@ -76,7 +76,9 @@ def _scalar(annotation):
 def _add(group, field: dataclasses.Field, annotation, doc: str) -> None:
     flag = "--" + field.name.replace("_", "-")
     default = field.default
-    if doc != argparse.SUPPRESS and default not in (None, (), False, True) and "default" not in doc:
+    # a flag (bool) shows --x/--no-x instead; `is` and isinstance, since 0 == False and 1.0 == True
+    shown = not (default is None or isinstance(default, bool) or default == ())
+    if doc != argparse.SUPPRESS and shown and "default" not in doc:
         doc = f"{doc} (default: {default})"
     kwargs: dict[str, Any] = {"dest": field.name, "help": doc, "default": argparse.SUPPRESS}
     kind = _scalar(annotation)
