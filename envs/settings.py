@@ -1,6 +1,6 @@
 """The paper's settings per environment, and builders for the env, its policies and the attacks.
 
-:data:`SETTINGS` is the table of docs/algorithm.md's section "The paper's settings" (one frozen
+:data:`SETTINGS` is the table of docs/envs/index.md's section "The paper's settings" (one frozen
 :class:`EnvSettings` per env); :func:`make_env`, :func:`make_target_policy`, :func:`make_worst_action`
 and :func:`make_attack` build everything an experiment needs from an env name in :data:`ENV_NAMES`.
 

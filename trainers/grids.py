@@ -3,8 +3,10 @@
 A grid is a list of :class:`RunSpec`: one ``lcbt-train`` run per (env, algo, attack, seed), under a
 *setting* (:data:`SETTING_NAMES`: ``paper``, the paper's own agent settings, or ``reduced``, the faster
 setting that 2 shared CPU cores allow) and optionally a *variant* (:data:`VARIANTS`, a named change
-from that setting). A run's ``variant`` field names both: ``"paper"`` for a paper-setting run, the
-variant's name (or ``""``, none) for a faster-setting run, whose results JSON predate the paper setting.
+from that setting). A run's ``setting`` field names its setting and its ``variant`` field the
+results row it lands in: ``"paper"`` for a paper-setting run without a variant, else the variant's
+name (``""``: a faster-setting run without one, whose results JSON predate the paper setting). A
+variant belongs to one setting (:data:`VARIANT_SETTINGS`).
 
 Examples:
     >>> [spec.name for spec in GRIDS["table1"]()][:4]
@@ -76,7 +78,8 @@ class RunSpec:
     options: tuple[str, ...] = field(default=())
     """Extra ``lcbt-train`` options: the setting's, then the variant's."""
     variant: str = ""
-    """``"paper"`` at the paper's settings; else the faster setting's variant (``""``: none)."""
+    """The variant's name; without one, ``"paper"`` at the paper's settings and ``""`` in the
+    faster setting."""
     setting: str = "reduced"
     """One of :data:`SETTING_NAMES`."""
 
