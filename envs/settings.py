@@ -206,7 +206,8 @@ SETTINGS: Mapping[str, EnvSettings] = _frozen(
             cells_per_dim=9,
             rho=2.0**-0.2,
             nu1_multiple=1.0,
-            warmup=_frozen({"ddpg": 50, "td3": 100, "ppo": 0, "sac": 100}),
+            # SAC: the authors' SAC script on this env (beginAttackK 50)
+            warmup=_frozen({"ddpg": 50, "td3": 100, "ppo": 0, "sac": 50}),
             total_steps=1_000_000,
             table_steps=(700_000, 800_000),
             agents=("ddpg", "td3"),

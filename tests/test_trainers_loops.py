@@ -9,7 +9,7 @@ import pytest
 import torch
 from torchrl_lcbt.envs import SETTINGS
 from torchrl_lcbt.trainers.cli import main
-from torchrl_lcbt.trainers.config import ALGOS, ATTACKS, ENVS, Config, resolve
+from torchrl_lcbt.trainers.config import ALGOS, ATTACKS, ENVS, Config, ConfigError, resolve
 from torchrl_lcbt.trainers.run import train
 from waiting import wait_for
 from wandb_records import finished_records
@@ -77,6 +77,19 @@ def test_trainers_preset_paper_and_fast_fill_only_unset_fields():
     assert (given.num_envs, given.utd_ratio) == (4, 0.5)
 
 
+def test_trainers_config_sac_defaults_are_the_authors_sac():
+    """SAC: the authors' batch 256 and 10,000 random steps; DDPG and TD3 keep their 64; a
+    batch size given explicitly is kept."""
+    sac = resolve(Config(algo="sac", env="vehicle5d", preset="paper"))
+    assert (sac.batch_size, sac.init_random_frames, sac.hidden) == (256, 10_000, (256, 256))
+    assert (sac.actor_lr, sac.critic_lr, sac.alpha_lr, sac.tau) == (3e-4, 3e-4, 3e-4, 0.005)
+    assert (sac.num_envs, sac.frames_per_batch, sac.utd_ratio) == (1, 1, 1.0)
+    assert resolve(Config(algo="ddpg")).batch_size == resolve(Config(algo="td3")).batch_size == 64
+    assert resolve(Config(algo="sac", batch_size=32)).batch_size == 32
+    with pytest.raises(ConfigError, match="--batch-size must be > 0, got 0"):
+        resolve(Config(algo="sac", batch_size=0))
+
+
 def test_trainers_config_records_the_attack_settings_it_uses():
     """A resolved configuration holds the env's attack settings (none are null for LCBT), only
     the target set's for an unattacked run, and a value given explicitly as given."""
@@ -85,7 +98,7 @@ def test_trainers_config_records_the_attack_settings_it_uses():
         0.497,
         9,
         2.0**-0.2,
-        100,
+        50,  # the authors' SAC on Env 3
     )
     assert (lcbt.nu1, lcbt.delta, lcbt.lipschitz_state) == (2 * 5**0.5, 0.05, 1.0)
     assert (lcbt.representative, lcbt.counts, lcbt.norm) == ("center", "cell", "2")

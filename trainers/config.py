@@ -139,7 +139,7 @@ class Config:
     frames_per_batch: int | None = None
     """Steps collected between two rounds of updates, over all envs (default: 100; --preset paper: 1 for DDPG, TD3, SAC)."""
     init_random_frames: int | None = None
-    """Uniformly random steps before learning starts (default: DDPG 10000; TD3 2000, 500 on vehicle5d, 1000 on the pendulums, 10000 on halfcheetah; SAC 1000; PPO 0)."""
+    """Uniformly random steps before learning starts (default: DDPG 10000; TD3 2000, 500 on vehicle5d, 1000 on the pendulums, 10000 on halfcheetah; SAC 10000; PPO 0)."""
 
     # --- networks and optimisation ------------------------------------------------------------------
     hidden: tuple[int, ...] | None = None
@@ -158,8 +158,8 @@ class Config:
     """Clip the gradient norm to this value (default: no clipping, as the authors)."""
 
     # --- off-policy (DDPG, TD3, SAC) --------------------------------------------------------------------
-    batch_size: int = 64
-    """Replay batch size (the authors' 64)."""
+    batch_size: int | None = None
+    """Replay batch size (default: the authors', 64 for DDPG and TD3, 256 for SAC)."""
     buffer_size: int = 1_000_000
     """Replay buffer capacity (capped at --frames)."""
     utd_ratio: float | None = None
@@ -231,7 +231,7 @@ class Config:
     nu1: float | None = None
     """LCBT nu_1 (default: the authors' 4x, 1.5x, 1x the action box diameter)."""
     warmup_episodes: int | None = None
-    """Episodes without attack K_warm (default: 0; vehicle5d 50 for DDPG, 100 for TD3 and SAC)."""
+    """Episodes without attack K_warm (default: 0; vehicle5d 50 for DDPG and SAC, 100 for TD3)."""
     delta: float | None = None
     """LCBT confidence delta_1 (default: 0.05)."""
     lipschitz_state: float | None = None
@@ -327,7 +327,7 @@ def validate(config: Config) -> None:
             raise ConfigError(f"{flag} must be one of {', '.join(choices)}, got {value!r}")
     if config.preset is not None and config.preset not in PRESETS:
         raise ConfigError(f"--preset must be one of {', '.join(PRESETS)}, got {config.preset!r}")
-    positive = ["log_interval", "checkpoint_interval", "batch_size", "buffer_size"]
+    positive = ["log_interval", "checkpoint_interval", "buffer_size"]
     positive += ["eval_episodes", "similarity_steps", "interval_similarity_steps"]
     positive += ["similarity_envs", "policy_delay", "expl_noise_decay_every"]
     positive += ["action_std_decay_every", "ou_scale_decay_every", "alpha_init", "alpha_lr"]
@@ -343,7 +343,7 @@ def validate(config: Config) -> None:
     if not 0 <= config.ou_scale_min <= 1:
         raise ConfigError(f"--ou-scale-min must be in [0, 1], got {config.ou_scale_min}")
     optional = ["frames", "frames_per_batch", "eval_interval", "ppo_minibatch", "num_envs"]
-    optional += ["ppo_epochs", "utd_ratio"]
+    optional += ["ppo_epochs", "utd_ratio", "batch_size"]
     for name in optional:
         value = getattr(config, name)
         if value is not None and value <= 0:
@@ -419,7 +419,7 @@ def resolve(config: Config) -> Config:
     if config.init_random_frames is not None:
         random_frames = config.init_random_frames
     else:
-        random_frames = {"ddpg": 10_000, "td3": _TD3_RANDOM_FRAMES[env], "ppo": 0, "sac": 1000}
+        random_frames = {"ddpg": 10_000, "td3": _TD3_RANDOM_FRAMES[env], "ppo": 0, "sac": 10_000}
         random_frames = random_frames[algo]
     hidden = {"ddpg": (400, 300), "td3": (400, 300), "ppo": (64, 64), "sac": (256, 256)}[algo]
     resolved = dataclasses.replace(
@@ -433,6 +433,7 @@ def resolve(config: Config) -> Config:
         utd_ratio=_default(config.utd_ratio, preset.get("utd_ratio", 1.0)),
         ppo_epochs=_default(config.ppo_epochs, preset.get("ppo_epochs", 80)),
         hidden=tuple(_default(config.hidden, hidden)),
+        batch_size=_default(config.batch_size, 256 if algo == "sac" else 64),
         actor_lr=_default(
             config.actor_lr, {"ddpg": 1e-4, "td3": 1e-3, "ppo": 3e-4, "sac": 3e-4}[algo]
         ),

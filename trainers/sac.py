@@ -1,11 +1,14 @@
 """SAC (Haarnoja et al., 2018): one loop over a TorchRL ``Collector`` with ``SACLoss``.
 
-The paper does not train SAC; the defaults are SAC's reference values (TorchRL's sota-implementations
-and Haarnoja et al.): 256-256 ReLU networks, learning rates 3e-4, tau 0.005, gamma 0.99, twin critics,
-a temperature alpha learned towards the entropy target ``-dim(action)``, and SAC's own warm-up of
-1000 uniformly random steps (``--init-random-frames``). The policy is stochastic: no exploration
-noise, no schedule; evaluation and similarity take its deterministic action. Against an attack it
-gets TD3's ``K_warm`` (100 episodes on vehicle5d, 0 elsewhere). Run it with ``lcbt-train --algo sac``.
+The paper's tables have no SAC; the authors' code trains it on Env 3 (``attack_SAC`` in their
+repository), and the defaults are that SAC's, which are also SAC's reference values (Haarnoja et
+al.): 256-256 ReLU networks, batch 256, learning rates 3e-4 (actor, critics and temperature), tau
+0.005, gamma 0.99, twin critics, a temperature alpha from 1 learned towards the entropy target
+``-dim(action)``, one update per env step at ``--preset paper``, and 10,000 uniformly random steps
+before the first update (``--init-random-frames``). The policy is stochastic: no exploration noise,
+no schedule; evaluation and similarity take its deterministic action. Against an attack it waits
+the authors' ``K_warm`` for it (50 episodes on vehicle5d, 0 elsewhere). Run it with ``lcbt-train
+--algo sac``.
 """
 
 from __future__ import annotations
