@@ -138,3 +138,27 @@ def test_results_nodes_panel_draws_seeds_whose_episode_counts_differ(tmp_path, m
     (line,) = nodes.get_lines()
     assert list(line.get_xdata()) == frames
     assert list(line.get_ydata()) == [3.5 + k for k in range(5)]
+
+
+def test_results_sac_rows_of_table3_have_no_paper_figure_and_no_targets(runs, tmp_path):
+    """Table 3's SAC (the authors' code, not the paper's table): its LCBT row is aggregated
+    without verdicts and shown with "-" for the paper's figure, the targets and the faster
+    setting (whose grid runs no SAC), its rate ratios given seed by seed."""
+    template = next(r for r in runs if r["name"] == "vehicle2d-td3-lcbt-paper-s0")
+    sac = []
+    for seed, similarity in ((0, 0.75), (1, 0.25)):
+        run = json.loads(json.dumps(template))
+        run.update(env="vehicle5d", algo="sac", seed=seed, name=f"vehicle5d-sac-lcbt-paper-s{seed}")
+        run["similarity"] = {"700000": similarity, "800000": similarity}
+        sac.append(run)
+    rows = aggregate(tmp_path, sac)
+    (row,) = rows
+    assert (row["algo"], row["attack"], row["seeds"]) == ("sac", "lcbt", [0, 1])
+    assert "verdicts" not in row and "targets_met" not in row
+    overview = render_overview(rows, sac)
+    line = next(li for li in overview.splitlines() if li.startswith("| SAC | lcbt |"))
+    ratio = f"{template['attack_rate_last_tenth'] / template['attack_rate_first_tenth']:.3f}"
+    assert line == (
+        f"| SAC | lcbt | - | 50.0 ± 35.4 (2) | - | 50.0 ± 35.4 (2) | - | {ratio}, {ratio} | - | - |"
+    )
+    assert "| TD3 | lcbt | 97.0 | not run yet |" in overview  # the paper's agents: as before

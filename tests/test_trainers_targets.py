@@ -75,3 +75,19 @@ def test_targets_missing_numbers_are_misses():
     assert checks["similarity"].value is None and not checks["similarity"].met
     assert checks["rate"].value is None and not checks["rate"].met
     assert check_run(_run(target_reward=0.0))["reward"].met is False
+
+
+def test_targets_are_set_for_the_papers_attacked_cells_only():
+    """Every oracle and LCBT cell of the paper's tables has targets; Table 3's SAC (the
+    authors' code, not the paper's table), random replacement and unattacked rows have none."""
+    from torchrl_lcbt.trainers.grids import TABLES
+    from torchrl_lcbt.trainers.targets import has_targets
+
+    cells = [(t.env, a, k) for t in TABLES.values() for a in t.algos for k in ("oracle", "lcbt")]
+    with_targets = [cell for cell in cells if has_targets(*cell)]
+    assert len(with_targets) == 12 and ("vehicle5d", "td3", "lcbt") in with_targets
+    for env, algo, attack in with_targets:  # each has its bound
+        assert similarity_target(env, algo, attack)[1] > 0
+    assert not has_targets("vehicle5d", "sac", "lcbt") and ("vehicle5d", "sac", "lcbt") in cells
+    assert not has_targets("slider", "ddpg", "random") and not has_targets("slider", "ppo", "none")
+    assert not has_targets("cartpole", "ddpg", "lcbt")

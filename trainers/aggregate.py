@@ -21,10 +21,10 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from torchrl_lcbt.trainers.grids import TARGETED_ATTACKS, setting_of
+from torchrl_lcbt.trainers.grids import setting_of
 from torchrl_lcbt.trainers.growth import power_exponent
 from torchrl_lcbt.trainers.runner import cost_by_tenth
-from torchrl_lcbt.trainers.targets import TARGETS, check_run, rate_ratio
+from torchrl_lcbt.trainers.targets import TARGETS, check_run, has_targets, rate_ratio
 
 __all__ = [
     "aggregate",
@@ -160,7 +160,7 @@ def aggregate(results: Path, runs: list[dict] | None = None) -> list[dict]:
         for key in _MEANS:
             entry[key] = mean([m[key] for m in members])
         entry.update(_growth(members))
-        if attack in TARGETED_ATTACKS:
+        if has_targets(env, algo, attack):
             checks = [check_run(m) for m in members]
             entry["targets_met"] = {t: sum(c[t].met for c in checks) for t in TARGETS}
             entry["verdicts"] = {

@@ -110,15 +110,16 @@ class PaperTable:
     env: str
     algos: tuple[str, ...]
     paper: Mapping[int, Mapping[str, tuple[float, float]]]
-    """The paper's similarity in %, ``(oracle, LCBT)`` per agent, by table step."""
+    """The paper's similarity in %, ``(oracle, LCBT)`` per agent, by table step (the agents of
+    ``algos`` that the paper does not attack, Table 3's SAC, have none)."""
 
     @property
     def steps(self) -> tuple[int, ...]:
         return tuple(sorted(self.paper))
 
     def paper_similarity(self, step: int, algo: str, attack: str) -> float | None:
-        """The paper's figure for this cell (None for attacks the paper does not run)."""
-        if attack not in TARGETED_ATTACKS:
+        """The paper's figure for this cell (None for attacks or agents the paper does not run)."""
+        if attack not in TARGETED_ATTACKS or algo not in self.paper[step]:
             return None
         return self.paper[step][algo][TARGETED_ATTACKS.index(attack)]
 

@@ -16,7 +16,7 @@ from torchrl_lcbt.trainers.aggregate import group_key, load_runs, mean, summary_
 from torchrl_lcbt.trainers.grids import ATTACKS, TABLES, TARGETED_ATTACKS, label_of
 from torchrl_lcbt.trainers.growth import bound_exponent, exponent_for_ratio
 from torchrl_lcbt.trainers.runner import value_at
-from torchrl_lcbt.trainers.targets import RATE_RATIO, check_run, similarity_target
+from torchrl_lcbt.trainers.targets import RATE_RATIO, check_run, has_targets, similarity_target
 
 __all__ = ["DISPLAY_WIDTH_PX", "figure_name", "headline_variant", "plot"]
 
@@ -33,13 +33,15 @@ def figure_name(env: str, algo: str, variant: str, panel: str) -> str:
     return f"{env}-{algo}-{variant}-{panel}.png"
 
 
-def headline_variant(table_key: str, algo: str, setting: str) -> str:
-    """The summary variant of the table grid's row for ``algo`` at ``setting`` (what the tables show)."""
+def headline_variant(table_key: str, algo: str, setting: str) -> str | None:
+    """The summary variant of the table grid's row for ``algo`` at ``setting`` (what the tables
+    show); None where that setting's grid does not run ``algo`` (Table 3's SAC at the faster
+    setting)."""
     from torchrl_lcbt.trainers.grids import GRIDS
 
     name = table_key if setting == "paper" else f"{table_key}-reduced"
-    spec = next(s for s in GRIDS[name]() if s.algo == algo)
-    return summary_variant({"variant": spec.variant})
+    spec = next((s for s in GRIDS[name]() if s.algo == algo), None)
+    return None if spec is None else summary_variant({"variant": spec.variant})
 
 
 def _band(runs: Sequence[dict], x: str, y: str):
@@ -139,7 +141,7 @@ def _cost_growth(plt, env: str, runs: list[dict], img: Path) -> Path:
             continue
         points = [(r["frames"] / total, r["cost"] / half) for r in rows if r["cost"]]
         points = [(x, y) for x, y in points if x >= 0.05]
-        if run["attack"] in TARGETED_ATTACKS:
+        if has_targets(env, run["algo"], run["attack"]):
             color = "tab:green" if check_run(run)["rate"].met else "tab:red"
         else:
             color = _COLORS[run["attack"]]
@@ -162,8 +164,9 @@ def _cost_growth(plt, env: str, runs: list[dict], img: Path) -> Path:
 
 
 def _cells():
-    """Every attacked cell of the paper's tables: ``(table, algo, attack)``."""
-    return [(t, a, k) for t in TABLES.values() for a in t.algos for k in TARGETED_ATTACKS]
+    """Every attacked cell of the paper's tables that has targets: ``(table, algo, attack)``."""
+    cells = [(t, a, k) for t in TABLES.values() for a in t.algos for k in TARGETED_ATTACKS]
+    return [(t, a, k) for t, a, k in cells if has_targets(t.env, a, k)]
 
 
 def _key_figures(plt, runs: list[dict], img: Path) -> list[Path]:

@@ -21,14 +21,19 @@ from torchrl_lcbt.trainers.grids import (
     GRIDS,
     SETTING_REASONS,
     TABLES,
-    TARGETED_ATTACKS,
     VARIANT_SETTINGS,
     VARIANTS,
     setting_label,
 )
 from torchrl_lcbt.trainers.growth import bound_exponent, exponent_for_ratio, tenth_ratio
 from torchrl_lcbt.trainers.results_figures import figure_name, headline_variant
-from torchrl_lcbt.trainers.targets import RATE_RATIO, TARGETS, check_run, similarity_target
+from torchrl_lcbt.trainers.targets import (
+    RATE_RATIO,
+    TARGETS,
+    check_run,
+    has_targets,
+    similarity_target,
+)
 
 __all__ = [
     "ENV_TITLES",
@@ -98,7 +103,7 @@ def _verdict(members: list[dict], target: str) -> str:
 
 
 def _rate_cell(members: list[dict]) -> str:
-    """Ratios of a row without a target (random replacement): each seed's value."""
+    """Ratios of a row without targets (random replacement, Table 3's SAC): each seed's value."""
     if not members:
         return "not run yet"
     first = [m["attack_rate_first_tenth"] for m in members]
@@ -136,8 +141,9 @@ def render_overview(summary: Sequence[dict], runs: Sequence[dict]) -> str:
                         _similarity_cell(entry, step),
                     ]
                 reduced = rows.get((table.env, algo, attack, reduced_variant))
-                faster = _similarity_cell(reduced, first)
-                if attack in TARGETED_ATTACKS:
+                # "-": the faster setting's grid does not run this agent (Table 3's SAC)
+                faster = "-" if reduced_variant is None else _similarity_cell(reduced, first)
+                if has_targets(table.env, algo, attack):
                     least = similarity_target(table.env, algo, attack)[1]
                     sim = f">= {least:.1f}: " + _verdict(members, "similarity")
                     rate, reward = _verdict(members, "rate"), _verdict(members, "reward")
@@ -195,7 +201,8 @@ def _section_order(env: str, algo: str, variant: str) -> tuple:
         return (0, variant)
     if VARIANT_SETTINGS.get(variant) == "paper":
         return (1, variant)
-    if algo in table.algos and variant == headline_variant(table.key, algo, "reduced"):
+    headline = headline_variant(table.key, algo, "reduced") if algo in table.algos else None
+    if headline is not None and variant == headline:
         return (2, variant)
     return (3, variant)
 
@@ -271,7 +278,7 @@ def _targets_table(runs: Sequence[dict]) -> list[str]:
     """Per cell, how many of its runs meet each target (:mod:`torchrl_lcbt.trainers.targets`), with each value."""
     cells: dict[tuple, list[dict]] = {}
     for run in runs:
-        if run["attack"] in TARGETED_ATTACKS:
+        if has_targets(run["env"], run["algo"], run["attack"]):
             cells.setdefault(group_key(run), []).append(run)
     rank = {
         (t.env, algo): (i, j)

@@ -33,6 +33,7 @@ __all__ = [
     "TARGETS",
     "Check",
     "check_run",
+    "has_targets",
     "rate_ratio",
     "similarity_target",
 ]
@@ -57,6 +58,22 @@ class Check:
     value: float | None
     target: float
     met: bool
+
+
+def has_targets(env: str, algo: str, attack: str) -> bool:
+    """Whether the reproduction's targets are set for this cell: an oracle or LCBT attack on an
+    agent the paper attacks on ``env`` (Table 3's SAC rows, from the authors' code, have none).
+
+    >>> has_targets("vehicle5d", "td3", "lcbt"), has_targets("vehicle5d", "sac", "lcbt")
+    (True, False)
+    >>> has_targets("slider", "ddpg", "random")
+    False
+    """
+    from torchrl_lcbt.envs.settings import SETTINGS
+
+    return (
+        attack in ("oracle", "lcbt") and env in SETTINGS and algo in SETTINGS[env].paper_similarity
+    )
 
 
 def similarity_target(env: str, algo: str, attack: str) -> tuple[int, float]:
