@@ -75,7 +75,8 @@ ATTACK_NAMES = ("lcbt", "oracle", "random", "constant", "none")
 
 ALGOS = ("ddpg", "td3", "ppo", "sac")
 """The agents' algorithms the attacks are set for (keys of :attr:`EnvSettings.warmup`): the paper's
-three and SAC, which the paper does not attack (its ``K_warm`` is ours: TD3's)."""
+three and SAC, which the paper's tables do not attack (its ``K_warm``: the authors' SAC code's, 50
+episodes on vehicle5d)."""
 
 
 @dataclass(frozen=True)
@@ -103,7 +104,8 @@ class EnvSettings:
     nu1_multiple: float
     """``nu1`` as the authors' multiple of the action box's Euclidean diameter (4, 1.5, 1)."""
     warmup: Mapping[str, int]
-    """``K_warm`` per agent algorithm (``0`` where the paper gives none)."""
+    """``K_warm`` per agent algorithm (the paper's, SAC's from the authors' code; ``0`` where
+    neither gives one)."""
     total_steps: int
     """Environment steps of a training run."""
     table_steps: tuple[int, ...]

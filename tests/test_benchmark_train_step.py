@@ -57,6 +57,9 @@ def test_quick_run_gives_every_figure_and_writes_nothing(tmp_path):
     assert not out.exists()
     assert set(result["train_update_ratio_vs_plain"]) == {"ddpg", "td3", "sac", "ppo"}
     assert all(ratio > 0 for ratio in result["train_update_ratio_vs_plain"].values())
+    # SAC's pair runs at its default, the authors' 256; DDPG and TD3 at their 64
+    batches = result["train_update_batch_size"]
+    assert (batches["ddpg"], batches["td3"], batches["sac"]) == (64, 64, 256)
     assert "train_update_ratio_vs_plain_compiled" not in result  # --quick compiles nothing
     share = result["attack_share_of_training_paper"]
     assert math.isfinite(share) and share > 0

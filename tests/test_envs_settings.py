@@ -35,7 +35,7 @@ def test_settings_match_the_paper_table():
     assert [SETTINGS[name].rho for name in ENV_NAMES] == pytest.approx(
         [0.5, 1 / math.sqrt(2), 2 ** (-1 / 5)]
     )
-    # SAC, which the paper does not attack, waits TD3's K_warm
+    # SAC, which the paper's tables do not attack, waits the authors' SAC code's K_warm (50)
     assert dict(SETTINGS["slider"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}
     assert dict(SETTINGS["vehicle2d"].warmup) == {"ddpg": 0, "td3": 0, "ppo": 0, "sac": 0}
     assert dict(SETTINGS["vehicle5d"].warmup) == {"ddpg": 50, "td3": 100, "ppo": 0, "sac": 50}

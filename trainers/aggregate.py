@@ -4,8 +4,9 @@ One summary row per (env, algo, attack, variant): the ``setting`` (``paper`` or 
 ``variant`` naming it (``"paper"``, a faster-setting variant, or ``"reduced"`` for the faster setting
 itself), the ``seeds``, means and spreads over seeds of the similarity by table step, the cumulative
 attack cost at every tenth of training (``attack_cost_by_tenth``), the last tenth's attack rate over
-the first's (``attack_rate_ratio``), growth exponents and, for the paper's two attacks, the verdict
-on each of the reproduction's targets (:mod:`torchrl_lcbt.trainers.targets`).
+the first's (``attack_rate_ratio``), growth exponents and, for the paper's two attacks on the agents
+the paper attacks, the verdict on each of the reproduction's targets
+(:mod:`torchrl_lcbt.trainers.targets`).
 
 Examples:
     >>> run = {"frames": 100, "attack_cost": 10.0,

@@ -3,7 +3,7 @@
 The grids are data (``trainers/grids.toml``, read by :mod:`torchrl_lcbt.trainers.grids`):
 ``table1``, ``table2`` and ``table3`` run the paper's tables at the paper's settings (3 seeds of
 each attacked run, random replacement beside the oracle and LCBT, 1 seed of each unattacked run);
-``table1-reduced``... the same tables at the faster setting; ``explore`` one change per run on the
+``table1-reduced``... the same tables at the faster setting (without Table 3's SAC); ``explore`` one change per run on the
 faster setting's failed cells; ``quick`` a few minutes' check. A run whose results file already
 exists is skipped; a run folder holding a checkpoint is resumed (:mod:`torchrl_lcbt.trainers.runner`).
 After every run the summary is rebuilt (:mod:`torchrl_lcbt.trainers.aggregate`), so an interrupted

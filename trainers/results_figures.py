@@ -143,6 +143,8 @@ def _cost_growth(plt, env: str, runs: list[dict], img: Path) -> Path:
         points = [(x, y) for x, y in points if x >= 0.05]
         if has_targets(env, run["algo"], run["attack"]):
             color = "tab:green" if check_run(run)["rate"].met else "tab:red"
+        elif run["attack"] in TARGETED_ATTACKS:  # an agent the paper does not attack: no target
+            color = "tab:gray"
         else:
             color = _COLORS[run["attack"]]
         ls = {"lcbt": "-", "oracle": "--"}.get(run["attack"], ":")
@@ -153,6 +155,11 @@ def _cost_growth(plt, env: str, runs: list[dict], img: Path) -> Path:
     ax.plot(xs, [(x / 0.5) ** fifth for x in xs], "k:", lw=2, label=f"t^{fifth:.2f}: ratio 1/5")
     ax.plot([], [], color="tab:green", label="rate ratio <= 1/5")
     ax.plot([], [], color="tab:red", label="rate ratio > 1/5")
+    attacks = {(run["algo"], run["attack"]) for run in runs}
+    if any(a == "random" for _, a in attacks):
+        ax.plot([], [], color=_COLORS["random"], ls=":", label="random replacement (no target)")
+    if any(k in TARGETED_ATTACKS and not has_targets(env, a, k) for a, k in attacks):
+        ax.plot([], [], color="tab:gray", label="no target (an agent the paper does not attack)")
     ax.plot([], [], color="gray", ls="--", label="dashed: oracle, solid: LCBT")
     ax.set(xscale="log", yscale="log", title=f"{env}: cost growth of every attacked run")
     ax.set(xlabel="steps / run length", ylabel="cost / cost at half the run")

@@ -232,7 +232,8 @@ def render_env_page(env: str, summary: Sequence[dict]) -> str:
             f"![Cost growth of every attacked run of {env}](img/cost-growth-{env}.png)",
             "",
             "Every attacked run's cumulative cost on log-log axes, scaled to 1 at half its run: "
-            "green where the rate ratio is at most a fifth, red where not; beside `t^E` (the "
+            "green where the rate ratio is at most a fifth, red where not (purple: random "
+            "replacement; gray: an agent the paper does not attack, without targets); beside `t^E` (the "
             "paper's bound on LCBT's exploration cost) and the growth whose rate ratio is a fifth.",
             "",
         ]
@@ -308,7 +309,8 @@ def _targets_table(runs: Sequence[dict]) -> list[str]:
     return [
         "### The targets, cell by cell",
         "",
-        "Each oracle and LCBT run against the reproduction's three targets: similarity at the "
+        "Each oracle and LCBT run of an agent the paper attacks (Table 3's SAC has no targets) "
+        "against the reproduction's three targets: similarity at the "
         "table's first step at least the bound in the row (98 % on Env 1 and for TD3 on Env 2, "
         "95 % for TD3 on Env 3, the paper's figure for DDPG on Envs 2 and 3); the attack rate over "
         "the last tenth of training at most a fifth of the first tenth's; the final reward within "

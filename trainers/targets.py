@@ -1,6 +1,7 @@
 """The reproduction's three targets, checked run by run.
 
-The reproduction issue sets, for every oracle- and LCBT-attacked run:
+The reproduction issue sets, for every oracle- and LCBT-attacked run of an agent the paper attacks
+on that env (:func:`has_targets`; Table 3's SAC, from the authors' code, has none):
 
 * **similarity** at the table's first step (3e5 on Env 1, 7e5 on Envs 2 and 3): at least 98 % for
   DDPG and PPO on Env 1 and TD3 on Env 2, at least 95 % for TD3 on Env 3, and at least the paper's
