@@ -11,7 +11,7 @@ import torch
 from tiny_run import interrupt_after_saves, tiny
 from torch._dynamo import utils as dynamo_utils
 from torch._dynamo.utils import counters
-from torchrl_lcbt.trainers import ddpg, td3
+from torchrl_lcbt.trainers import ddpg, sac, td3
 from torchrl_lcbt.trainers.builders import (
     LossCalls,
     make_collector,
@@ -91,6 +91,28 @@ def test_trainers_compile_td3_calls_match_eager_and_stop_compiling_after_the_fir
                 value, _ = getattr(compiled, name)(sample)
                 torch.testing.assert_close(value, expected, rtol=1e-5, atol=1e-6)
         assert counters["stats"]["unique_graphs"] == graphs
+
+
+@pytest.mark.slow
+def test_trainers_compile_sac_loop_over_critics_matches_eager_and_compiles_once(tmp_path):
+    """SAC loops over its critics on the CPU, as TD3 does: its compiled loss gives the eager
+    losses (the sampled actions drawn as eager's) and compiles nothing new after the first call."""
+    loss, sample = _agent_and_sample(sac, tmp_path, compile=True)
+    assert loss.deactivate_vmap
+    eager = LossCalls(loss, sac.LOSS_CALLS, compiled=False)
+    compiled = LossCalls(loss, sac.LOSS_CALLS, compiled=True)
+    names = ("loss_actor", "loss_qvalue", "loss_alpha")
+    with torch._inductor.config.patch(fallback_random=True):
+        for round_ in range(3):
+            if round_ == 1:
+                graphs = counters["stats"]["unique_graphs"]
+            torch.manual_seed(round_)
+            expected = eager(sample)
+            torch.manual_seed(round_)
+            values = compiled(sample)
+            for name in names:
+                torch.testing.assert_close(values[name], expected[name], rtol=1e-5, atol=1e-6)
+        assert counters["stats"]["unique_graphs"] == graphs > 0
 
 
 @pytest.mark.slow

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+import torch
 from torchrl.envs import EnvBase
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from torchrl_lcbt.trainers.builders import (
@@ -56,6 +57,11 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         alpha_init=config.alpha_init,
         action_spec=env.full_action_spec_unbatched["action"],
         delay_qvalue=True,
+        # On the CPU a loop over the two critics, as TD3's: compiled at the authors' batch 256 it
+        # took 13.3-15.4 ms an update against 17.8-18.8 with torch.vmap (plain PyTorch
+        # 12.5-15.2, eager either way 18.5-23.1; four interleaved blocks of 60 each, one process,
+        # two training runs on the cores). LossCalls handles the loop's pytree registry.
+        deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     return Agent(
