@@ -129,7 +129,7 @@ class Config:
     flush_denormal: bool = True
     """torch.set_flush_denormal (process-wide): subnormal floats (< 1.2e-38) count as 0 on the CPU, where Adam's decaying moments of dead ReLU units would slow every update (benchmarks/flush_denormal.py)."""
     compile: bool = False
-    """torch.compile the loss module's calls of each update (forward and backward). The first updates take 10-60 s to compile (a C++ compiler is needed on the CPU); later ones took 0.82-0.92 (DDPG), 0.73-0.76 (TD3), 0.60-0.69 (SAC, at batch 64) and 0.52-0.85 (PPO) times the eager time in four benchmark runs here, each against the same plain update (docs/performance.md). The losses are the same, but the arithmetic is fused and the compiled graphs draw their own random numbers (TD3's smoothing noise, SAC's sampled actions), so a compiled run is not step for step the eager one."""
+    """torch.compile the loss module's calls of each update (forward and backward). The first updates take 10-60 s to compile (a C++ compiler is needed on the CPU); later ones took 0.82-0.92 (DDPG), 0.73-0.76 (TD3), 0.60-0.69 (SAC at batch 64; 0.75 at 256, one run) and 0.52-0.85 (PPO) times the eager time in four benchmark runs here, each against the same plain update (docs/performance.md). The losses are the same, but the arithmetic is fused and the compiled graphs draw their own random numbers (TD3's smoothing noise, SAC's sampled actions), so a compiled run is not step for step the eager one."""
     device: str = "cpu"
     """Torch device of the networks and environments (checked before anything is written; may change on --resume)."""
 
