@@ -252,6 +252,29 @@ def test_trainers_reproduce_dry_run_prints_the_paper_setting_commands(capsys, tm
         assert line[line.index("--frames") + 1] == "1000000"
 
 
+def test_trainers_reproduce_dry_run_says_how_far_a_stopped_run_got(capsys, tmp_path):
+    """A run whose folder holds a started run is listed with the last step its metrics logged
+    and whether it resumes from a checkpoint or starts over; a run not started is not."""
+    out = tmp_path / "runs"
+    started = out / "table2" / "vehicle2d-td3-lcbt-paper-s1"
+    started.mkdir(parents=True)
+    (started / "config.json").write_text("{}")
+    (started / "metrics.csv").write_text("frames,attack/cost\n1000,5\n241000,9\n")
+    argv = ["table2", "--only", "td3-lcbt", "--dry-run", "--results", str(tmp_path)]
+    assert main([*argv, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    line = printed.index(next(p for p in printed if p.split()[0] == started.name))
+    assert (
+        printed[line + 1].strip()
+        == "(started: 241,000 steps logged; no checkpoint yet, starts over)"
+    )
+    (started / "checkpoint.pt").write_bytes(b"")
+    assert main([*argv, "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert "(started: 241,000 steps logged; resumes from its last checkpoint)" in printed[line + 1]
+    assert sum("(started:" in p for p in printed) == 1  # seeds 0 and 2 are not started
+
+
 def test_trainers_reproduce_rejects_bad_arguments(capsys):
     """An unknown grid, a non-positive --jobs or --seeds, --seeds on explore: clear usage errors."""
     for argv, message in (

@@ -30,7 +30,7 @@ from torchrl_lcbt.trainers.aggregate import aggregate, load_runs
 from torchrl_lcbt.trainers.grids import GRID_REASONS, GRID_SETTINGS, GRIDS, SETTING_LABELS, RunSpec
 from torchrl_lcbt.trainers.results_figures import plot
 from torchrl_lcbt.trainers.results_page import write_pages
-from torchrl_lcbt.trainers.runner import command, run_one
+from torchrl_lcbt.trainers.runner import command, progress, run_one
 from tqdm import tqdm
 
 __all__ = ["GRIDS", "RunSpec", "main"]
@@ -115,6 +115,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         for spec in todo:
             print(" ", spec.name, " ".join(command(spec, out / spec.name, args.frames)[3:]))
+            state = progress(out / spec.name)
+            if state is not None:  # a run in flight, or stopped: its folder says how far it got
+                print(f"    ({state})")
         return 0
     failures = []
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:

@@ -122,6 +122,21 @@ def run_one(spec: RunSpec, out: Path, results: Path, frames: int | None = None) 
     return result
 
 
+def progress(run_dir: Path) -> str | None:
+    """What an unfinished run's folder holds, for ``lcbt-reproduce --dry-run``: None before the
+    run starts, else the last step its metrics logged and whether it resumes from a checkpoint
+    (the steps after the checkpoint are run again) or starts over."""
+    if not (run_dir / "config.json").exists():
+        return None
+    try:
+        logged = int(_metrics(run_dir)[-1]["frames"])
+    except (OSError, IndexError, KeyError, ValueError):
+        logged = 0
+    if (run_dir / "checkpoint.pt").exists():
+        return f"started: {logged:,} steps logged; resumes from its last checkpoint"
+    return f"started: {logged:,} steps logged; no checkpoint yet, starts over"
+
+
 def _metrics(run_dir: Path) -> list[dict[str, float]]:
     with (run_dir / "metrics.csv").open() as handle:
         return [
