@@ -616,8 +616,8 @@ def main(argv: list[str] | None = None) -> dict:
         "train_update_ms": milliseconds,
         # the replay batch of each pair (PPO: its minibatch), the agent's resolved default
         "train_update_batch_size": {
-            algo: _config(algo).batch_size if algo != "ppo" else _config(algo).ppo_minibatch
-            for algo in milliseconds
+            algo: config.ppo_minibatch if algo == "ppo" else config.batch_size
+            for algo, config in ((algo, _config(algo)) for algo in milliseconds)
         },
         "attack_step_ratio_vs_unattacked": env_step["attacked"] / env_step["unattacked"],
         "attack_step_us": {

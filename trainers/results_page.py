@@ -201,7 +201,7 @@ def _section_order(env: str, algo: str, variant: str) -> tuple:
         return (0, variant)
     if VARIANT_SETTINGS.get(variant) == "paper":
         return (1, variant)
-    headline = headline_variant(table.key, algo, "reduced") if algo in table.algos else None
+    headline = headline_variant(table.key, algo, "reduced")  # None: its grid runs no such agent
     if headline is not None and variant == headline:
         return (2, variant)
     return (3, variant)
