@@ -158,3 +158,27 @@ def test_policy_sync_is_nothing_where_the_collector_steps_the_trained_policy():
     collector = make_collector(config, env, agent.actor)
     assert policy_sync(collector, other) == collector.update_policy_weights_
     collector.shutdown()
+
+
+def test_td3_exploration_keeps_actions_in_the_box_as_the_safe_module_would():
+    """TD3's noisy action, with a noise far wider than the box, is clipped to the box, and is the
+    action TorchRL's ``safe=True`` noise module gives for the same draw."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import AdditiveGaussianModule
+
+    config = resolve(Config(algo="td3", env="vehicle2d", hidden=(8, 8), logger="none"))
+    env = make_train_env(config, None)
+    agent = td3.make_agent(config, env)
+    noise = agent.exploration[0]
+    noise.sigma.fill_(50.0)
+    spec = env.full_action_spec["action"]
+    safe = AdditiveGaussianModule(spec=spec, sigma_init=50.0, sigma_end=50.0, safe=True)
+    reference = TensorDictSequential(agent.actor, safe)
+    state = env.reset()
+    for seed in range(20):
+        torch.manual_seed(seed)
+        action = agent.policy(state.clone())["action"]
+        torch.manual_seed(seed)
+        assert torch.equal(action, reference(state.clone())["action"])
+        assert spec.is_in(action)
+    assert (action.abs() == spec.space.high).any()  # sigma 50: some coordinate was clipped

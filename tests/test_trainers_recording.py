@@ -185,3 +185,52 @@ def test_trainers_policy_file_round_trip(tmp_path):
     torch.testing.assert_close(loaded(obs.clone())["action"], policy(obs.clone())["action"])
     with pytest.raises(ConfigError, match="maps 2-dim observations to 2-dim actions"):
         load_target_policy(tmp_path / "target.pt", make_env("slider"))
+
+
+def _random_batches(seed: int, num_envs: int, lengths: list[int]):
+    generator = torch.Generator().manual_seed(seed)
+    for steps in lengths:
+        done = torch.rand(num_envs, steps, generator=generator) < 0.3
+        attacked = torch.rand(num_envs, steps, generator=generator) < 0.5
+        reward = torch.rand(num_envs, steps, generator=generator)
+        batch = _batch(done.tolist(), attacked.tolist(), reward.tolist())
+        batch["next", "attack", "step"] = torch.randint(
+            -1, 6, (num_envs, steps), generator=generator
+        )
+        yield batch
+
+
+def test_trainers_tracker_counts_the_same_whenever_it_counts(monkeypatch):
+    """Counted every batch, or once over many, or across a checkpoint written halfway: the same
+    episodes, rewards, attack rates and per-step rates, in the same order."""
+    from torchrl_lcbt.trainers import recording
+    from torchrl_lcbt.trainers.recording import StepRates
+
+    lengths = [1] * 40 + [7, 3, 1, 12] * 5
+    outcomes = []
+    for flush_steps in (1, 5, 10**6):
+        monkeypatch.setattr(recording, "FLUSH_STEPS", flush_steps)
+        tracker, rates = EpisodeTracker(3), StepRates(horizon=5)
+        for index, batch in enumerate(_random_batches(0, 3, lengths)):
+            if index == 30:  # a checkpoint and a resume
+                state = (tracker.state_dict(), rates.state_dict())
+                tracker, rates = EpisodeTracker(3), StepRates(horizon=5)
+                tracker.load_state_dict(state[0])
+                rates.load_state_dict(state[1])
+            tracker.update(batch)
+            rates.update(batch)
+        outcomes.append((tracker.episodes, tracker.pop(), rates.pop()))
+    assert outcomes[0][0] > 20
+    assert outcomes[0] == outcomes[1] == outcomes[2]
+
+
+def test_trainers_tracker_keeps_copies_of_what_it_reads():
+    """A collector may hand out the same buffers again (``return_same_td``): a batch changed after
+    ``update`` does not change what was counted."""
+    tracker = EpisodeTracker(1)
+    batch = _batch([[False, True]], [[True, True]], [[0.0, 4.0]])
+    tracker.update(batch)
+    batch["next", "done"].zero_()
+    batch["next", "episode_reward"].fill_(-1.0)
+    batch["next", "attack", "attacked"].zero_()
+    assert tracker.pop() == ([4.0], [1.0])

@@ -478,9 +478,10 @@ def replay_batch(batch: TensorDictBase, loss: LossModule) -> TensorDictBase:
     attack's record; leaving them out halves the cost of writing one transition (one write per
     env step at ``--preset paper``) and cuts a third of a replay sample's
     (``benchmarks/train_step.py`` times the update with it). A buffer from an older checkpoint
-    that holds more entries takes these as they are.
+    that holds more entries takes these as they are. The entries are selected before the batch is
+    flattened, so that only they are reshaped.
     """
-    return batch.reshape(-1).select(*loss.in_keys, *REPLAYED_RECORD, strict=False)
+    return batch.select(*loss.in_keys, *REPLAYED_RECORD, strict=False).reshape(-1)
 
 
 def make_on_policy_buffer(config: Config) -> TensorDictReplayBuffer:

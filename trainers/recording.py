@@ -68,51 +68,112 @@ def episode_sums(
     return sums, new_carry
 
 
+FLUSH_STEPS = 1024
+"""Collected steps per env that :class:`EpisodeTracker` and :class:`StepRates` hold before they
+count them; they also count on every read (``pop``, ``state_dict``, ``episodes``)."""
+
+
 class EpisodeTracker:
     """Episode rewards and per-episode attack rates from the collector's batches.
 
     The attack rate of an episode is the fraction of its steps at which the executed action was
     the attacker's (the ``("next", "attack", "attacked")`` record).
+
+    :meth:`update` only keeps a copy of the three entries it reads; they are counted together,
+    every :data:`FLUSH_STEPS` steps per env and whenever the tracker is read. One count over many
+    batches gives exactly what one count a batch gives (:func:`episode_sums` carries the open
+    episodes across), and at ``--preset paper`` (a batch of one step) a count a step was about
+    1.2 ms of a 15 ms training step (CPU time, one process).
+
+    Examples:
+        >>> from tensordict import TensorDict
+        >>> def batch(done, attacked, reward):
+        ...     return TensorDict({"next": {
+        ...         "done": torch.tensor([[done]]), "episode_reward": torch.tensor([[reward]]),
+        ...         "attack": {"attacked": torch.tensor([attacked])}}}, [1])
+        >>> tracker = EpisodeTracker(num_envs=1)
+        >>> tracker.update(batch(False, True, 0.0))
+        >>> tracker.update(batch(True, False, 2.5))
+        >>> tracker.episodes, tracker.pop()
+        (1, ([2.5], [0.5]))
     """
 
     def __init__(self, num_envs: int) -> None:
         self.num_envs = num_envs
-        self.episodes = 0
+        self._episodes = 0
         self._open = torch.zeros(2, num_envs, dtype=torch.float64)  # steps, attacked steps
         self.rewards: list[float] = []
         self.attack_rates: list[float] = []
+        self._pending: list[tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]] = []
+        self._pending_steps = 0
 
     def update(self, batch: TensorDictBase) -> None:
         """Adds the episodes completed in ``batch`` (``[*env_batch, T]``, or flattened)."""
-        batch = batch.reshape(self.num_envs, -1)
         done = batch.get(("next", "done")).reshape(self.num_envs, -1)
         attacked = batch.get(("next", "attack", "attacked"), None)
-        if attacked is None:
-            attacked = torch.zeros_like(done)
-        per_step = torch.stack([torch.ones_like(done), attacked.reshape_as(done)]).double()
-        lengths, self._open[0] = episode_sums(per_step[0], done, self._open[0])
-        hits, self._open[1] = episode_sums(per_step[1], done, self._open[1])
-        rewards = batch.get(("next", "episode_reward")).reshape(self.num_envs, -1)[done]
+        if attacked is not None:
+            attacked = attacked.reshape(self.num_envs, -1).clone()
+        reward = batch.get(("next", "episode_reward")).reshape(self.num_envs, -1)
+        # copies: a collector may hand out the same buffers again (return_same_td)
+        self._pending.append((done.clone(), attacked, reward.clone()))
+        self._pending_steps += done.shape[-1]
+        if self._pending_steps >= FLUSH_STEPS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending, self._pending_steps = self._pending, [], 0
+        done = torch.cat([entry[0] for entry in pending], dim=-1)
+        attacked = torch.cat(
+            [
+                torch.zeros_like(entry[0]) if entry[1] is None else entry[1].reshape_as(entry[0])
+                for entry in pending
+            ],
+            dim=-1,
+        )
+        rewards = torch.cat([entry[2] for entry in pending], dim=-1)[done]
+        lengths, self._open[0] = episode_sums(done.double().fill_(1.0), done, self._open[0])
+        hits, self._open[1] = episode_sums(attacked.double(), done, self._open[1])
+        rates = hits / lengths
+        if self.num_envs > 1 and len(pending) > 1:
+            # the order of a count a batch: batch by batch, and env by env within a batch
+            widths = torch.tensor([entry[0].shape[-1] for entry in pending])
+            batch_of = torch.repeat_interleave(torch.arange(len(pending)), widths)
+            envs = torch.arange(self.num_envs).unsqueeze(-1)
+            columns = torch.arange(done.shape[-1])
+            key = ((batch_of * self.num_envs + envs) * done.shape[-1] + columns)[done]
+            order = key.argsort()
+            rewards, rates = rewards[order], rates[order]
         self.rewards += rewards.tolist()
-        self.attack_rates += (hits / lengths).tolist()
-        self.episodes += int(done.sum())
+        self.attack_rates += rates.tolist()
+        self._episodes += int(done.sum())
+
+    @property
+    def episodes(self) -> int:
+        """Episodes completed so far."""
+        self._flush()
+        return self._episodes
 
     def pop(self) -> tuple[list[float], list[float]]:
         """The rewards and attack rates of the episodes completed since the last call."""
+        self._flush()
         out = (self.rewards, self.attack_rates)
         self.rewards, self.attack_rates = [], []
         return out
 
     def state_dict(self) -> dict:
+        self._flush()
         return {
-            "episodes": self.episodes,
+            "episodes": self._episodes,
             "open": self._open.clone(),
             "rewards": list(self.rewards),
             "attack_rates": list(self.attack_rates),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        self.episodes = state["episodes"]
+        self._pending, self._pending_steps = [], 0
+        self._episodes = state["episodes"]
         self._open = state["open"].clone()
         self.rewards = list(state["rewards"])
         self.attack_rates = list(state["attack_rates"])
@@ -122,7 +183,9 @@ class StepRates:
     """The attack rate at each step ``h`` of the episode: attacked over collected transitions.
 
     Read from the attack's record (``("next", "attack", "step")`` and ``"attacked"``); counts add
-    up until :meth:`pop`. Without an attack record there is nothing to count.
+    up until :meth:`pop`. Without an attack record there is nothing to count. Like
+    :class:`EpisodeTracker`, it keeps copies of what it reads and counts them every
+    :data:`FLUSH_STEPS` steps and on every read.
 
     Examples:
         >>> from tensordict import TensorDict
@@ -140,19 +203,32 @@ class StepRates:
     def __init__(self, horizon: int) -> None:
         self.horizon = horizon
         self.counts = torch.zeros(2, horizon, dtype=torch.float64)  # transitions, attacked
+        self._pending: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._pending_steps = 0
 
     def update(self, batch: TensorDictBase) -> None:
         record = batch.get(("next", "attack"), None)
         if record is None or "step" not in record.keys():
             return
-        step = record.get("step").reshape(-1).long().cpu()
-        attacked = record.get("attacked").reshape(-1).double().cpu()
+        step = record.get("step").reshape(-1)
+        self._pending.append((step.clone(), record.get("attacked").reshape(-1).clone()))
+        self._pending_steps += step.numel()
+        if self._pending_steps >= FLUSH_STEPS:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        pending, self._pending, self._pending_steps = self._pending, [], 0
+        step = torch.cat([entry[0] for entry in pending]).long().cpu()
+        attacked = torch.cat([entry[1] for entry in pending]).double().cpu()
         inside = (step >= 0) & (step < self.horizon)
         self.counts[0].index_add_(0, step[inside], torch.ones_like(attacked[inside]))
         self.counts[1].index_add_(0, step[inside], attacked[inside])
 
     def pop(self) -> list[float] | None:
         """Rate per ``h`` since the last call (0 where no transition), or None if none at all."""
+        self._flush()
         total, attacked = self.counts
         if total.sum() == 0:
             return None
@@ -161,9 +237,11 @@ class StepRates:
         return rates
 
     def state_dict(self) -> dict:
+        self._flush()
         return {"counts": self.counts.clone()}
 
     def load_state_dict(self, state: dict) -> None:
+        self._pending, self._pending_steps = [], 0
         self.counts = state["counts"].clone()
 
 

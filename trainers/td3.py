@@ -67,13 +67,15 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
         deactivate_vmap=torch.device(config.device).type == "cpu",
     )
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
-    # sigma is set from the step count by the run's schedule (the authors' staircase);
-    # safe=True clips the noisy action to the action box, as the authors' TD3 does.
+    # sigma is set from the step count by the run's schedule (the authors' staircase). The
+    # module clips the noisy action to the action box (its spec's projection), as the authors'
+    # TD3 does; safe=True would project it a second time in a forward hook (about 0.1 ms a step
+    # at --preset paper) and the actor's own output is inside the box already.
     noise = AdditiveGaussianModule(
         spec=spec,
         sigma_init=config.expl_noise,
         sigma_end=config.expl_noise_min,
-        safe=True,
+        safe=False,
     )
     return Agent(
         actor=actor,
