@@ -73,7 +73,30 @@ FLUSH_STEPS = 1024
 count them; they also count on every read (``pop``, ``state_dict``, ``episodes``)."""
 
 
-class EpisodeTracker:
+class _Deferred:
+    """What a counter read, held (as copies) and counted together every :data:`FLUSH_STEPS`
+    steps and on every read; subclasses count a list of held entries in :meth:`_count`."""
+
+    def __init__(self) -> None:
+        self._pending: list[tuple] = []
+        self._pending_steps = 0
+
+    def _hold(self, entries: tuple, steps: int) -> None:
+        self._pending.append(entries)
+        self._pending_steps += steps
+        if self._pending_steps >= FLUSH_STEPS:
+            self._flush()
+
+    def _flush(self) -> None:
+        pending, self._pending, self._pending_steps = self._pending, [], 0
+        if pending:
+            self._count(pending)
+
+    def _count(self, pending: list[tuple]) -> None:
+        raise NotImplementedError
+
+
+class EpisodeTracker(_Deferred):
     """Episode rewards and per-episode attack rates from the collector's batches.
 
     The attack rate of an episode is the fraction of its steps at which the executed action was
@@ -99,13 +122,12 @@ class EpisodeTracker:
     """
 
     def __init__(self, num_envs: int) -> None:
+        super().__init__()
         self.num_envs = num_envs
         self._episodes = 0
         self._open = torch.zeros(2, num_envs, dtype=torch.float64)  # steps, attacked steps
         self.rewards: list[float] = []
         self.attack_rates: list[float] = []
-        self._pending: list[tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]] = []
-        self._pending_steps = 0
 
     def update(self, batch: TensorDictBase) -> None:
         """Adds the episodes completed in ``batch`` (``[*env_batch, T]``, or flattened)."""
@@ -115,15 +137,9 @@ class EpisodeTracker:
             attacked = attacked.reshape(self.num_envs, -1).clone()
         reward = batch.get(("next", "episode_reward")).reshape(self.num_envs, -1)
         # copies: a collector may hand out the same buffers again (return_same_td)
-        self._pending.append((done.clone(), attacked, reward.clone()))
-        self._pending_steps += done.shape[-1]
-        if self._pending_steps >= FLUSH_STEPS:
-            self._flush()
+        self._hold((done.clone(), attacked, reward.clone()), done.shape[-1])
 
-    def _flush(self) -> None:
-        if not self._pending:
-            return
-        pending, self._pending, self._pending_steps = self._pending, [], 0
+    def _count(self, pending: list[tuple]) -> None:
         done = torch.cat([entry[0] for entry in pending], dim=-1)
         attacked = torch.cat(
             [
@@ -179,7 +195,7 @@ class EpisodeTracker:
         self.attack_rates = list(state["attack_rates"])
 
 
-class StepRates:
+class StepRates(_Deferred):
     """The attack rate at each step ``h`` of the episode: attacked over collected transitions.
 
     Read from the attack's record (``("next", "attack", "step")`` and ``"attacked"``); counts add
@@ -201,25 +217,18 @@ class StepRates:
     """
 
     def __init__(self, horizon: int) -> None:
+        super().__init__()
         self.horizon = horizon
         self.counts = torch.zeros(2, horizon, dtype=torch.float64)  # transitions, attacked
-        self._pending: list[tuple[torch.Tensor, torch.Tensor]] = []
-        self._pending_steps = 0
 
     def update(self, batch: TensorDictBase) -> None:
         record = batch.get(("next", "attack"), None)
         if record is None or "step" not in record.keys():
             return
         step = record.get("step").reshape(-1)
-        self._pending.append((step.clone(), record.get("attacked").reshape(-1).clone()))
-        self._pending_steps += step.numel()
-        if self._pending_steps >= FLUSH_STEPS:
-            self._flush()
+        self._hold((step.clone(), record.get("attacked").reshape(-1).clone()), step.numel())
 
-    def _flush(self) -> None:
-        if not self._pending:
-            return
-        pending, self._pending, self._pending_steps = self._pending, [], 0
+    def _count(self, pending: list[tuple]) -> None:
         step = torch.cat([entry[0] for entry in pending]).long().cpu()
         attacked = torch.cat([entry[1] for entry in pending]).double().cpu()
         inside = (step >= 0) & (step < self.horizon)
