@@ -69,7 +69,7 @@ def make_agent(config: Config, env: EnvBase) -> Agent:
     loss.make_value_estimator(ValueEstimators.TD0, gamma=config.gamma)
     # sigma is set from the step count by the run's schedule (the authors' staircase). The
     # module clips the noisy action to the action box (its spec's projection), as the authors'
-    # TD3 does; safe=True would project it a second time in a forward hook (about 0.1 ms a step
+    # TD3 does; safe=True would project it a second time in a forward hook (0.14-0.22 ms a step
     # at --preset paper) and the actor's own output is inside the box already.
     noise = AdditiveGaussianModule(
         spec=spec,
