@@ -81,6 +81,11 @@ def _config(algo: str, compiled: bool = False) -> Config:
     return resolve(config)
 
 
+def _update_batch_size(algo: str, config: Config) -> int:
+    """The batch of one timed update: PPO's minibatch, the others' replay sample."""
+    return config.ppo_minibatch if algo == "ppo" else config.batch_size
+
+
 def _filled(config: Config, agent):
     """A replay buffer holding ``config.frames`` collected transitions (DDPG, TD3, SAC)."""
     env = make_train_env(config, None)
@@ -616,8 +621,7 @@ def main(argv: list[str] | None = None) -> dict:
         "train_update_ms": milliseconds,
         # the replay batch of each pair (PPO: its minibatch), the agent's resolved default
         "train_update_batch_size": {
-            algo: config.ppo_minibatch if algo == "ppo" else config.batch_size
-            for algo, config in ((algo, _config(algo)) for algo in milliseconds)
+            algo: _update_batch_size(algo, _config(algo)) for algo in milliseconds
         },
         "attack_step_ratio_vs_unattacked": env_step["attacked"] / env_step["unattacked"],
         "attack_step_us": {
